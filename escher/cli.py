@@ -1,0 +1,237 @@
+"""The ``escher`` command: one entry point for every process and tool.
+
+Each sub-command parses its own flags and hands a typed settings object on; a bad
+argument gets one line saying what was expected (exit code 2), never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from escher.errors import EscherError
+
+PROG = "escher"
+
+
+def _repo_file(relative: str) -> Path:
+    """A file of the checkout (deploy/…): next to the package in a source install, else cwd."""
+    beside = Path(__file__).resolve().parent.parent / relative
+    return beside if beside.exists() else Path.cwd() / relative
+
+
+def _add_bus_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="Zenoh endpoint (env ESCHER_CONNECT; default tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
+
+
+def _open_bus(args: argparse.Namespace):
+    from escher.bus import ZenohBus
+    from escher.zconf import ZenohSettings
+
+    return ZenohBus.open(ZenohSettings.from_env(connect=args.connect, config_file=args.zenoh_config))
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
+# ----------------------------------------------------------------------------- commands
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from escher import service
+
+    return service.main(args.service, args.service_args)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from escher.services.router.main import main
+
+    return main(args.router_args)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    stack = Path(args.stack) if args.stack else _repo_file("deploy/demo.yaml")
+    if not stack.is_file():
+        raise EscherError(f"stack file {stack} not found (give one with --stack)")
+    return main(["up", str(stack), "--exit-code-from", "demo-plant"])
+
+
+def cmd_schemas_export(args: argparse.Namespace) -> int:
+    from escher.schemas.export import export
+
+    written = export(Path(args.dir))
+    print(f"wrote {len(written)} JSON Schemas to {args.dir}")
+    return 0
+
+
+def cmd_topics(args: argparse.Namespace) -> int:
+    from escher.inspect import topics
+
+    bus = _open_bus(args)
+    try:
+        topics(bus, args.keyexpr, args.window)
+    finally:
+        bus.close()
+    return 0
+
+
+def cmd_echo(args: argparse.Namespace) -> int:
+    from escher.inspect import echo
+
+    bus = _open_bus(args)
+    try:
+        n = echo(bus, args.keyexpr, args.count, args.timeout, args.raw)
+    except KeyboardInterrupt:
+        n = 1
+    finally:
+        bus.close()
+    return 0 if n or args.count is None else 1
+
+
+def cmd_hz(args: argparse.Namespace) -> int:
+    from escher.inspect import hz
+
+    bus = _open_bus(args)
+    try:
+        hz(bus, args.keyexpr, args.window)
+    finally:
+        bus.close()
+    return 0
+
+
+def cmd_health(args: argparse.Namespace) -> int:
+    bus = _open_bus(args)
+    try:
+        tokens = bus.alive(args.keyexpr, timeout=args.timeout)
+    finally:
+        bus.close()
+    for token in tokens:
+        print(token)
+    return 0 if tokens else 1
+
+
+def _parse_assignment(text: str) -> tuple[str, object]:
+    name, sep, raw = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw  # a bare word is a string
+    if not isinstance(value, (int, float, bool, str)):
+        raise argparse.ArgumentTypeError(f"{name}: expected a number, true/false or a string, got {raw!r}")
+    return name, value
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    from escher.node import query_config
+    from escher.schemas.messages import ConfigRequest
+
+    request = ConfigRequest(op="set", mode=args.mode, params=dict(args.set or [])) \
+        if (args.mode or args.set) else ConfigRequest(op="get")
+    bus = _open_bus(args)
+    try:
+        reply = query_config(bus, args.head, args.service, request, timeout=args.timeout)
+    finally:
+        bus.close()
+    print(reply.model_dump_json(by_alias=True, indent=2))
+    return 0 if reply.ok else 1
+
+
+# ----------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="escher: the ESCHeR foveated robot head, as distributed Zenoh services.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("run", help="run one service in the foreground", add_help=False)
+    p.add_argument("service", help="service name (escher run SERVICE --help for its flags)")
+    p.add_argument("service_args", nargs=argparse.REMAINDER)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("router", help="run the embedded Zenoh router", add_help=False)
+    p.add_argument("router_args", nargs=argparse.REMAINDER)
+    p.set_defaults(func=cmd_router)
+
+    from escher.launch.cli import register
+
+    register(sub)
+
+    p = sub.add_parser("demo", help="run the demo stack: it starts, exchanges messages, stops by itself")
+    p.add_argument("--stack", help="stack file (default deploy/demo.yaml)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("schemas", help="message schemas")
+    ssub = p.add_subparsers(dest="schemas_command", metavar="ACTION", required=True)
+    e = ssub.add_parser("export", help="write the JSON Schema of every message to DIR")
+    e.add_argument("dir")
+    e.set_defaults(func=cmd_schemas_export)
+
+    p = sub.add_parser("topics", help="keys heard on the bus, with schema and rate")
+    p.add_argument("keyexpr", nargs="?", default="escher/**")
+    p.add_argument("--window", type=_positive, default=2.0, help="seconds to listen (default 2)")
+    _add_bus_flags(p)
+    p.set_defaults(func=cmd_topics)
+
+    p = sub.add_parser("echo", help="print decoded messages as JSON lines")
+    p.add_argument("keyexpr")
+    p.add_argument("-n", "--count", type=int, help="stop after N messages")
+    p.add_argument("--timeout", type=_positive, help="stop after this many seconds")
+    p.add_argument("--raw", action="store_true", help="print sizes and leading bytes, not decoded messages")
+    _add_bus_flags(p)
+    p.set_defaults(func=cmd_echo)
+
+    p = sub.add_parser("hz", help="message rate and jitter per key")
+    p.add_argument("keyexpr")
+    p.add_argument("--window", type=_positive, default=5.0, help="seconds to listen (default 5)")
+    _add_bus_flags(p)
+    p.set_defaults(func=cmd_hz)
+
+    p = sub.add_parser("health", help="exit 0 if a liveliness token matching KEYEXPR is present")
+    p.add_argument("keyexpr", help="for example escher/head/alive/plant")
+    p.add_argument("--timeout", type=_positive, default=1.0)
+    _add_bus_flags(p)
+    p.set_defaults(func=cmd_health)
+
+    p = sub.add_parser("config", help="get or set a service's mode and parameters")
+    p.add_argument("service")
+    p.add_argument("--head", default=os.environ.get("ESCHER_HEAD", "head"))
+    p.add_argument("--mode", help="switch the service to this mode")
+    p.add_argument("--set", action="append", type=_parse_assignment, metavar="NAME=VALUE")
+    p.add_argument("--timeout", type=_positive, default=2.0)
+    _add_bus_flags(p)
+    p.set_defaults(func=cmd_config)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except EscherError as exc:
+        print(f"{PROG} {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,318 @@
+"""The node runtime: the one place where a service meets the bus.
+
+A :class:`Node` gives a service typed publishers and subscriptions on head-relative
+keys, a ``config`` queryable, a liveliness token, drop accounting and an event loop.
+The service's *core* stays pure (schema objects in, schema objects out); its adapter
+wires the core to a node in a few lines and calls :meth:`Node.spin`.
+
+Threading: bus callbacks only decode, validate and enqueue; every handler and every
+config change runs on the thread that calls :meth:`Node.spin` (the service's main
+thread), so a core never needs a lock. A payload that fails validation is dropped,
+counted per key, and logged at most once a second per key with the reason; a handler
+that raises :class:`ValueError` or :class:`escher.errors.EscherError` on a message is
+counted the same way and the node goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, Callable, Generic, TypeVar
+
+from escher.bus import Bus, PendingQuery
+from escher.errors import DecodeError, EscherError
+from escher.schemas import keys
+from escher.schemas.base import Message
+from escher.schemas.codec import decode, encode
+from escher.schemas.messages import ConfigReply, ConfigRequest, Scalar
+
+M = TypeVar("M", bound=Message)
+log = logging.getLogger(__name__)
+
+ConfigGetter = Callable[[], tuple[str | None, dict[str, Scalar]]]
+ConfigSetter = Callable[[str | None, dict[str, Scalar]], None]
+
+
+class _RateLimitedLog:
+    """Log a warning per key at most once per ``interval`` seconds, saying how many were hidden."""
+
+    def __init__(self, logger: logging.Logger, interval: float = 1.0) -> None:
+        self._log, self._interval = logger, interval
+        self._last: dict[str, float] = {}
+        self._hidden: Counter[str] = Counter()
+        self._lock = threading.Lock()
+
+    def warn(self, key: str, message: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last.get(key, -1e9) < self._interval:
+                self._hidden[key] += 1
+                return
+            self._last[key] = now
+            hidden = self._hidden.pop(key, 0)
+        suffix = f" ({hidden} more since the last report)" if hidden else ""
+        self._log.warning("dropped payload on %s: %s%s", key, message, suffix)
+
+
+@dataclass
+class NodeStats:
+    received: Counter[str]
+    dropped: Counter[str]
+
+    def total_dropped(self) -> int:
+        return sum(self.dropped.values())
+
+
+class Publisher(Generic[M]):
+    """Publishes messages of one type on one key."""
+
+    def __init__(self, bus: Bus, key: str, cls: type[M], express: bool) -> None:
+        self.key, self.cls = key, cls
+        self._bus, self._express = bus, express
+
+    def put(self, message: M) -> None:
+        if not isinstance(message, self.cls):
+            raise TypeError(f"{self.key} carries {self.cls.__name__}, got {type(message).__name__}")
+        self._bus.put(self.key, encode(message), express=self._express)
+
+
+@dataclass
+class _Delivery:
+    handler: Callable[[Any], None]
+    message: Any
+    key: str
+
+
+@dataclass
+class _Latest:
+    """A subscription that keeps only its newest message (sensor streams in realtime)."""
+
+    handler: Callable[[Any], None]
+    message: Any = None
+    key: str = ""
+    pending: bool = False
+
+
+_WAKE = object()
+
+
+class Node:
+    """A service's presence on the bus, under ``<root>/<head>/``."""
+
+    def __init__(self, service: str, head: str, bus: Bus, *, root: str = keys.ROOT) -> None:
+        self.service = keys.check_name(service, "service")
+        self.head = keys.check_name(head, "head")
+        self.prefix = keys.head_prefix(head, root)
+        self.bus = bus
+        self.log = logging.getLogger(f"escher.{service}")
+        self.stats = NodeStats(Counter(), Counter())
+        self._stats_lock = threading.Lock()
+        self._warn = _RateLimitedLog(self.log)
+        self._inbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._handles: list[Any] = []
+        self._token: Any = None
+        self._stop = threading.Event()
+        self._closed = False
+        self._config: tuple[ConfigGetter, ConfigSetter] | None = None
+
+    # ------------------------------------------------------------------ keys
+    def key(self, relative: str) -> str:
+        return f"{self.prefix}/{relative}"
+
+    def relative(self, key: str) -> str:
+        return key[len(self.prefix) + 1 :] if key.startswith(self.prefix + "/") else key
+
+    # ------------------------------------------------------------------ pub/sub
+    def publisher(self, relative: str, cls: type[M], *, express: bool = True) -> Publisher[M]:
+        return Publisher(self.bus, self.key(relative), cls, express)
+
+    def subscribe(
+        self,
+        relative: str,
+        cls: type[M],
+        handler: Callable[[M], None],
+        *,
+        latest_only: bool = False,
+        absolute: bool = False,
+    ) -> None:
+        """Call ``handler(message)`` on the spin thread for each valid message on the key.
+
+        ``latest_only`` keeps only the newest undelivered message (for realtime sensor
+        streams, where a backlog is worse than a skipped sample).
+        """
+        keyexpr = relative if absolute else self.key(relative)
+        slot = _Latest(handler) if latest_only else None
+
+        def on_sample(key: str, payload: bytes) -> None:
+            try:
+                message = decode(payload, cls)
+            except DecodeError as exc:
+                self._drop(key, str(exc))
+                return
+            with self._stats_lock:
+                self.stats.received[key] += 1
+            if slot is None:
+                self._inbox.put(_Delivery(handler, message, key))
+                return
+            slot.message, slot.key = message, key
+            if not slot.pending:
+                slot.pending = True
+                self._inbox.put(slot)
+
+        self._handles.append(self.bus.subscribe(keyexpr, on_sample))
+
+    def _drop(self, key: str, reason: str) -> None:
+        with self._stats_lock:
+            self.stats.dropped[key] += 1
+        self._warn.warn(key, reason)
+
+    # ------------------------------------------------------------------ config
+    def serve_config(self, get: ConfigGetter, set_: ConfigSetter) -> None:
+        """Answer ``<head>/<service>/config`` queries with ``get()``; ``set`` requests call
+        ``set_(mode, params)``, which raises ValueError to refuse (nothing changes then)."""
+        self._config = (get, set_)
+        self._handles.append(self.bus.serve(self.key(keys.config(self.service)), self._inbox.put))
+
+    def _answer(self, query: PendingQuery) -> None:
+        try:
+            reply = self._config_reply(query)
+            query.reply(self.key(keys.config(self.service)), encode(reply))
+        finally:
+            query.drop()
+
+    def _config_reply(self, query: PendingQuery) -> ConfigReply:
+        assert self._config is not None
+        get, set_ = self._config
+        error = None
+        if query.payload:
+            try:
+                request = decode(query.payload, ConfigRequest)
+                if request.op == "set":
+                    set_(request.mode, dict(request.params))
+                    self.log.info("config set: mode=%s params=%s", request.mode, request.params)
+            except (DecodeError, ValueError, EscherError) as exc:
+                error = str(exc)
+                self._drop(query.key, f"config request refused: {exc}")
+        mode, params = get()
+        return ConfigReply(
+            ok=error is None,
+            service=self.service,
+            mode=mode,
+            params=params,
+            error=error,
+            dropped=dict(self.stats.dropped),
+            received=dict(self.stats.received),
+        )
+
+    # ------------------------------------------------------------------ presence
+    def ready(self) -> None:
+        """Declare this node's liveliness token: the service is up and serving."""
+        if self._token is None:
+            self._token = self.bus.token(self.key(keys.alive(self.service)))
+
+    # ------------------------------------------------------------------ loop
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def request_stop(self) -> None:
+        """Ask :meth:`spin` to return (safe from signal handlers and other threads)."""
+        self._stop.set()
+        self._inbox.put(_WAKE)
+
+    def post(self, callback: Callable[[], None]) -> None:
+        """Run ``callback()`` on the spin thread (from any thread)."""
+        self._inbox.put(_Delivery(lambda _: callback(), None, "<post>"))
+
+    def spin_once(self, timeout: float | None = None) -> bool:
+        """Handle one queued event; False if none came within ``timeout`` or on stop."""
+        try:
+            item = self._inbox.get(timeout=timeout) if timeout != 0 else self._inbox.get_nowait()
+        except queue.Empty:
+            return False
+        if item is _WAKE:
+            return False
+        if isinstance(item, _Latest):
+            item.pending = False
+            message, key = item.message, item.key
+            self._deliver(item.handler, message, key)
+        elif isinstance(item, _Delivery):
+            self._deliver(item.handler, item.message, item.key)
+        else:
+            self._answer(item)
+        return True
+
+    def _deliver(self, handler: Callable[[Any], None], message: Any, key: str) -> None:
+        try:
+            handler(message)
+        except (ValueError, EscherError) as exc:
+            self._drop(key, f"refused by the service: {exc}")
+
+    def spin(self, until: Callable[[], bool] | None = None, timeout: float | None = None) -> bool:
+        """Handle events until stopped, until ``until()`` is true, or ``timeout`` seconds.
+
+        Returns True if ``until`` became true (or was not given and the node was stopped
+        on request), False on timeout.
+        """
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._stop.is_set():
+            if until is not None and until():
+                return True
+            remaining = 0.1 if deadline is None else deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self.spin_once(min(remaining, 0.1))
+        return until is None or until()
+
+    def close(self) -> None:
+        """Withdraw the token and every declaration; close the bus. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._token is not None:
+            self._token.undeclare()
+        for handle in reversed(self._handles):
+            handle.undeclare()
+        self._handles.clear()
+        self.bus.close()
+
+    def __enter__(self) -> "Node":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def install_signal_handlers(node: Node) -> None:
+    """SIGTERM and SIGINT ask the node to stop; the second SIGINT interrupts at once."""
+
+    def on_signal(signum: int, _frame: object) -> None:
+        if node.stopping and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        node.log.info("signal %s: stopping", signal.Signals(signum).name)
+        node.request_stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+
+def query_config(
+    bus: Bus,
+    head: str,
+    service: str,
+    request: ConfigRequest | None = None,
+    *,
+    root: str = keys.ROOT,
+    timeout: float = 2.0,
+) -> ConfigReply:
+    """Ask a service for its config (or set it); raise EscherError if nobody answers."""
+    key = f"{keys.head_prefix(head, root)}/{keys.config(service)}"
+    payload = encode(request or ConfigRequest())
+    for _, data in bus.query(key, payload, timeout=timeout):
+        return decode(data, ConfigReply)
+    raise EscherError(f"no service answered on {key} within {timeout} s")

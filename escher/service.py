@@ -1,0 +1,96 @@
+"""Run one service as a process: parse its arguments, open the bus, spin, close.
+
+Every service module (listed in :data:`escher.services.SERVICES`) provides::
+
+    def add_arguments(parser: argparse.ArgumentParser) -> None   # its own flags
+    def run(node: Node, args: argparse.Namespace) -> int          # wire the core, spin
+
+and gets the common flags below. ``run`` returns the exit code; the runner always
+closes the node (withdrawing its liveliness token) on the way out, on SIGTERM too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+from types import ModuleType
+
+from escher.bus import ZenohBus
+from escher.errors import ConfigError, EscherError
+from escher.node import Node, install_signal_handlers
+from escher.schemas import keys
+from escher.zconf import ZenohSettings
+
+DEFAULT_HEAD = "head"
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    env = os.environ
+    group = parser.add_argument_group("bus")
+    group.add_argument("--head", default=env.get("ESCHER_HEAD", DEFAULT_HEAD),
+                       help="head name: keys live under escher/<head>/ (env ESCHER_HEAD)")
+    group.add_argument("--connect", action="append", metavar="ENDPOINT",
+                       help="Zenoh endpoint to connect to, repeatable (env ESCHER_CONNECT; "
+                            "default tcp/127.0.0.1:7447)")
+    group.add_argument("--zenoh-config", metavar="FILE",
+                       help="Zenoh JSON5 config file (env ESCHER_ZENOH_CONFIG)")
+    group.add_argument("--log-level", default=env.get("ESCHER_LOG_LEVEL", "INFO"),
+                       choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def setup_logging(level: str) -> None:
+    logging.basicConfig(
+        level=getattr(logging, level),
+        format="%(asctime)s.%(msecs)03d %(levelname)-7s %(name)s: %(message)s",
+        datefmt="%H:%M:%S",
+        stream=sys.stderr,
+    )
+
+
+def settings_from_args(args: argparse.Namespace, **overrides: object) -> ZenohSettings:
+    return ZenohSettings.from_env(
+        connect=args.connect, config_file=args.zenoh_config, **overrides
+    )
+
+
+def load(name: str) -> ModuleType:
+    from escher.services import SERVICES
+
+    if name not in SERVICES:
+        raise ConfigError(f"unknown service {name!r}; expected one of {sorted(SERVICES)}")
+    return importlib.import_module(SERVICES[name])
+
+
+def build_parser(name: str, module: ModuleType) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"escher run {name}", description=(module.__doc__ or "").strip().splitlines()[0]
+    )
+    module.add_arguments(parser)
+    add_common_arguments(parser)
+    return parser
+
+
+def main(name: str, argv: list[str]) -> int:
+    """Entry point of ``escher run NAME ...``."""
+    module = load(name)
+    args = build_parser(name, module).parse_args(argv)
+    setup_logging(args.log_level)
+    try:
+        keys.check_name(args.head, "head")
+        bus = ZenohBus.open(settings_from_args(args))
+    except (ConfigError, ValueError) as exc:
+        print(f"escher run {name}: {exc}", file=sys.stderr)
+        return 2
+    service = module.service_name(args) if hasattr(module, "service_name") else name
+    node = Node(service, args.head, bus)
+    install_signal_handlers(node)
+    try:
+        return int(module.run(node, args) or 0)
+    except EscherError as exc:
+        node.log.error("%s", exc)
+        return 1
+    finally:
+        node.close()

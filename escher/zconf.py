@@ -1,0 +1,136 @@
+"""Zenoh session settings: one typed object, built from CLI, environment and deploy files.
+
+Every escher process opens its Zenoh session from a :class:`ZenohSettings`. The
+defaults are the single-host stack's: a client that connects to the embedded router
+on loopback, with multicast scouting off so that concurrent test runs (each on its own
+port) never discover one another.
+
+Environment variables (read by :meth:`ZenohSettings.from_env`, overridden by CLI flags):
+
+``ESCHER_CONNECT``   comma-separated endpoints to connect to (``tcp/127.0.0.1:7447``)
+``ESCHER_LISTEN``    comma-separated endpoints to listen on
+``ESCHER_MODE``      ``client`` (default), ``peer`` or ``router``
+``ESCHER_ZENOH_CONFIG``  a Zenoh JSON5 config file, applied first (TLS, auth, ACL live there)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from escher.errors import ConfigError
+
+DEFAULT_PORT = 7447
+DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+
+Mode = Literal["client", "peer", "router"]
+
+
+def _split(value: str | None) -> list[str]:
+    return [part.strip() for part in (value or "").split(",") if part.strip()]
+
+
+class ZenohSettings(BaseModel):
+    """How to open a Zenoh session."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    mode: Mode = "client"
+    # None: the mode's default (a client connects to the local router; a router or peer
+    # connects nowhere).
+    connect: list[str] | None = None
+    listen: list[str] = Field(default_factory=list)
+    multicast_scouting: bool = False
+    # How long a client's open waits for its router (ms); the router may still be starting.
+    connect_timeout_ms: int = Field(15_000, ge=-1)
+    config_file: Path | None = None
+    # Extra raw Zenoh config entries (key path -> JSON-serialisable value), applied last.
+    extra: dict[str, object] = Field(default_factory=dict)
+
+    @field_validator("connect", "listen")
+    @classmethod
+    def _endpoints_have_protocol(cls, value: list[str] | None) -> list[str] | None:
+        for endpoint in value or []:
+            proto, sep, addr = endpoint.partition("/")
+            if not sep or not proto or not addr:
+                raise ValueError(
+                    f"endpoint {endpoint!r} is not of the form PROTOCOL/ADDRESS:PORT "
+                    "(for example tcp/127.0.0.1:7447)"
+                )
+        return value
+
+    @classmethod
+    def from_env(cls, env: dict[str, str] | None = None, **overrides: object) -> "ZenohSettings":
+        """Settings from ``ESCHER_*`` variables, then ``overrides`` (None values ignored)."""
+        env = dict(os.environ if env is None else env)
+        values: dict[str, object] = {}
+        if "ESCHER_MODE" in env:
+            values["mode"] = env["ESCHER_MODE"]
+        if "ESCHER_CONNECT" in env:
+            values["connect"] = _split(env["ESCHER_CONNECT"])
+        if "ESCHER_LISTEN" in env:
+            values["listen"] = _split(env["ESCHER_LISTEN"])
+        if env.get("ESCHER_ZENOH_CONFIG"):
+            values["config_file"] = env["ESCHER_ZENOH_CONFIG"]
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        try:
+            return cls(**values)
+        except ValueError as exc:
+            raise ConfigError(f"bad Zenoh settings: {exc}") from exc
+
+    @property
+    def connect_endpoints(self) -> list[str]:
+        if self.connect is not None:
+            return list(self.connect)
+        return [DEFAULT_ENDPOINT] if self.mode == "client" else []
+
+    def to_zenoh(self):
+        """Build a ``zenoh.Config``. Imported lazily: pure code never imports zenoh."""
+        import zenoh
+
+        if self.config_file is not None:
+            if not Path(self.config_file).is_file():
+                raise ConfigError(f"Zenoh config file {self.config_file} does not exist")
+            conf = zenoh.Config.from_file(str(self.config_file))
+        else:
+            conf = zenoh.Config()
+        entries: dict[str, object] = {
+            "mode": self.mode,
+            "scouting/multicast/enabled": self.multicast_scouting,
+        }
+        if self.connect_endpoints:
+            entries["connect/endpoints"] = self.connect_endpoints
+            entries["connect/timeout_ms"] = self.connect_timeout_ms
+            entries["connect/retry"] = {
+                "period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2,
+            }
+        if self.listen or self.mode == "router":
+            # A router listens on every interface unless told otherwise: default to loopback.
+            entries["listen/endpoints"] = list(self.listen) or [DEFAULT_ENDPOINT]
+        if self.mode == "router":
+            entries["adminspace/enabled"] = True
+        entries.update(self.extra)
+        for key, value in entries.items():
+            try:
+                conf.insert_json5(key, json.dumps(value))
+            except Exception as exc:  # zenoh raises its own ZError on unknown keys
+                raise ConfigError(f"Zenoh config entry {key}={value!r} refused: {exc}") from exc
+        return conf
+
+    def open(self):
+        """Open a Zenoh session (the caller closes it)."""
+        import zenoh
+
+        try:
+            return zenoh.open(self.to_zenoh())
+        except ConfigError:
+            raise
+        except Exception as exc:
+            raise ConfigError(
+                f"could not open a Zenoh {self.mode} session (connect={self.connect_endpoints}, "
+                f"listen={self.listen}): {exc}"
+            ) from exc

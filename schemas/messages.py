@@ -1,0 +1,268 @@
+"""Every message that crosses a Zenoh key in escher (see docs/ARCHITECTURE.md, "Keys").
+
+Units: angles in radians, angular rates in rad/s, image positions in pixels with the
+origin at the top-left pixel's centre (x right, y down), image errors and flows in
+pixels and pixels per second relative to the image centre. ``t`` is the simulated (or,
+on a real head, the capture) time in seconds and ``frame`` the frame index it belongs
+to: a message answering frame k carries k.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from escher.schemas.base import Message
+
+JOINTS: tuple[str, ...] = ("pan", "tilt", "vergence_left", "vergence_right")
+EYES: tuple[str, ...] = ("left", "right")
+
+JointName = Literal["pan", "tilt", "vergence_left", "vergence_right"]
+EyeName = Literal["left", "right"]
+ControllerMode = Literal["held", "linear", "adaptive", "fixed", "playback", "oracle"]
+CommandKind = Literal["position", "velocity", "hold"]
+Scalar = float | int | bool | str
+
+Time = Field(ge=0.0, description="simulated (or capture) time, s")
+FrameIndex = Field(ge=0, description="frame index this message belongs to")
+Vec2 = tuple[float, float]
+
+
+class _Part(BaseModel):
+    """A strict, finite sub-record of a message (it carries no schema of its own)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class Clock(Message):
+    """The plant's clock: published once per frame, before the frame's images."""
+
+    SCHEMA = "escher.Clock"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    clock: Literal["lockstep", "realtime"]
+    period: float = Field(gt=0.0, description="frame period, s")
+    wall: float = Field(description="wall-clock time at publication, Unix s")
+
+
+class JointReading(_Part):
+    q: float = Field(description="encoder angle, rad")
+    qdot: float = Field(description="angular velocity, rad/s")
+    held: bool = Field(False, description="held still by the watchdog (no recent command)")
+
+
+class JointState(Message):
+    """Proprioception: every joint's encoder reading at time ``t``."""
+
+    SCHEMA = "escher.JointState"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    joints: dict[JointName, JointReading]
+
+    @model_validator(mode="after")
+    def _all_joints(self) -> "JointState":
+        missing = [j for j in JOINTS if j not in self.joints]
+        if missing:
+            raise ValueError(f"joint state lacks {missing}; expected all of {list(JOINTS)}")
+        return self
+
+
+class Frame(Message):
+    """One eye's foveated image. On the wire: a small JSON header and the raw pixels.
+
+    ``data`` holds ``height * step`` bytes, row-major; it never travels as base64 JSON
+    (see :mod:`escher.schemas.codec`).
+    """
+
+    SCHEMA = "escher.Frame"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    eye: EyeName
+    width: int = Field(gt=0, le=8192)
+    height: int = Field(gt=0, le=8192)
+    encoding: Literal["mono8", "rgb8", "bgr8"] = "mono8"
+    step: int = Field(gt=0, description="bytes per row")
+    joints: dict[JointName, float] = Field(
+        default_factory=dict, description="joint angles at exposure, rad"
+    )
+    data: bytes = Field(default=b"", exclude=True, repr=False)
+
+    @property
+    def channels(self) -> int:
+        return 1 if self.encoding == "mono8" else 3
+
+    @model_validator(mode="after")
+    def _sizes_agree(self) -> "Frame":
+        if self.step < self.width * self.channels:
+            raise ValueError(
+                f"step {self.step} is smaller than width*channels = {self.width * self.channels}"
+            )
+        if self.data and len(self.data) != self.height * self.step:
+            raise ValueError(
+                f"frame data has {len(self.data)} bytes, header says "
+                f"{self.height} rows x {self.step} bytes = {self.height * self.step}"
+            )
+        return self
+
+
+class EyeTruth(_Part):
+    visible: bool
+    azimuth: float = Field(description="target's horizontal angle from the optical axis, rad")
+    elevation: float = Field(description="target's vertical angle from the optical axis, rad (up +)")
+    eccentricity: float = Field(ge=0.0, description="angle between target ray and optical axis, rad")
+    pixel: Vec2 | None = Field(None, description="projected position (x, y) px, if visible")
+
+
+class GroundTruth(Message):
+    """What really is where: for scoring and the oracle only, never for learning."""
+
+    SCHEMA = "escher.GroundTruth"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    present: bool = Field(description="a target is in the world")
+    position: tuple[float, float, float] | None = Field(None, description="target, world frame, m")
+    label: str | None = Field(None, description="the stimulus's hidden label (scorer only)")
+    eyes: dict[EyeName, EyeTruth] = Field(default_factory=dict)
+    joints: dict[JointName, float] = Field(default_factory=dict, description="true angles, rad")
+
+
+class TargetObservation(Message):
+    """Vision's answer for one eye and frame, all in pixels."""
+
+    SCHEMA = "escher.TargetObservation"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    eye: EyeName
+    seen: bool
+    centroid: Vec2 | None = Field(None, description="target centroid (x, y), px")
+    error: Vec2 = Field((0.0, 0.0), description="centroid minus image centre (x, y), px")
+    target_flow: Vec2 = Field((0.0, 0.0), description="target's own image velocity, px/s")
+    ego_flow: Vec2 = Field((0.0, 0.0), description="self-motion flow at the centre, px/s")
+    features: int = Field(0, ge=0, description="flow features tracked")
+    inlier_ratio: float = Field(0.0, ge=0.0, le=1.0)
+    error_deg: Vec2 | None = Field(None, description="error in degrees: display and scoring only")
+
+    @model_validator(mode="after")
+    def _seen_has_centroid(self) -> "TargetObservation":
+        if self.seen and self.centroid is None:
+            raise ValueError("a seen target needs a centroid")
+        return self
+
+
+class JointCommand(Message):
+    """One controller's command for its joint, answering frame ``frame``."""
+
+    SCHEMA = "escher.JointCommand"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    joint: JointName
+    kind: CommandKind = Field(description="position (rad), velocity (rad/s), or hold still")
+    value: float = 0.0
+    u_fb: float = Field(0.0, description="the reflex (CFC) part of the command")
+    u_nn: float = Field(0.0, description="the network (NNIM) part of the command")
+    mode: ControllerMode = "linear"
+
+
+class FelDiagnostics(Message):
+    """A feedback-error-learning controller's state after a step."""
+
+    SCHEMA = "escher.FelDiagnostics"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    joint: JointName
+    mode: ControllerMode
+    signal: float = Field(0.0, description="the joint's visual signal, px or px/s")
+    u_fb: float = 0.0
+    u_nn: float = 0.0
+    dominance: float = Field(0.0, ge=0.0, le=1.0, description="|u_nn| / (|u_fb| + |u_nn|)")
+    weight_norm: float = Field(0.0, ge=0.0)
+    learning_rate: float = Field(0.0, ge=0.0)
+    learning: bool = Field(False, description="the network was updated this frame")
+
+
+class Category(Message):
+    """The memory's reading of the last gesture."""
+
+    SCHEMA = "escher.Category"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    gesture: int = Field(ge=0, description="index of the gesture since the memory started")
+    winner: tuple[int, int] = Field(description="best-matching unit (row, column)")
+    class_id: int | None = Field(None, description="emergent class, None if unassigned")
+    membership: float = Field(ge=0.0, le=1.0, description="k-NN membership probability")
+    quantisation_error: float = Field(ge=0.0)
+    novel: bool = False
+    reproduce: bool = Field(False, description="a prototype was sent in response")
+
+
+class Prototype(Message):
+    """A motor sequence for one joint's controller to play, from frame ``frame`` on."""
+
+    SCHEMA = "escher.Prototype"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    joint: JointName
+    class_id: int = Field(ge=0)
+    kind: Literal["position", "velocity"] = "velocity"
+    values: list[float] = Field(min_length=1, max_length=10_000)
+    frames_per_sample: int = Field(1, ge=1, le=1000)
+    gate_learning: bool = Field(True, description="suspend learning while it plays")
+
+
+class ConfigRequest(Message):
+    """Get or set a service's mode and parameters (the ``config`` queryable)."""
+
+    SCHEMA = "escher.ConfigRequest"
+    VERSION = 1
+
+    op: Literal["get", "set"] = "get"
+    mode: str | None = None
+    params: dict[str, Scalar] = Field(default_factory=dict)
+
+
+class ConfigReply(Message):
+    SCHEMA = "escher.ConfigReply"
+    VERSION = 1
+
+    ok: bool
+    service: str
+    mode: str | None = None
+    params: dict[str, Scalar] = Field(default_factory=dict)
+    error: str | None = None
+    dropped: dict[str, int] = Field(default_factory=dict, description="payloads dropped, per key")
+    received: dict[str, int] = Field(default_factory=dict, description="payloads accepted, per key")
+
+
+MESSAGES: tuple[type[Message], ...] = (
+    Clock,
+    JointState,
+    Frame,
+    GroundTruth,
+    TargetObservation,
+    JointCommand,
+    FelDiagnostics,
+    Category,
+    Prototype,
+    ConfigRequest,
+    ConfigReply,
+)
+BY_SCHEMA: dict[str, type[Message]] = {m.SCHEMA: m for m in MESSAGES}

@@ -1,0 +1,10 @@
+"""escher's services: one subpackage per process (see docs/ARCHITECTURE.md, "Processes").
+
+``SERVICES`` maps each name accepted by ``escher run NAME`` to the module that
+implements it (``add_arguments`` and ``run``, see :mod:`escher.service`).
+"""
+
+SERVICES: dict[str, str] = {
+    "demo-plant": "escher.services.demo.plant",
+    "demo-controller": "escher.services.demo.controller",
+}
