@@ -215,6 +215,17 @@ class Node:
         if self._token is None:
             self._token = self.bus.token(self.key(keys.alive(self.service)))
 
+    def declare_token(self, relative: str) -> None:
+        """An extra liveliness token under the head (withdrawn on close)."""
+        self._handles.append(self.bus.token(self.key(relative)))
+
+    def watch(self, relative: str, callback: Callable[[str, bool], None]) -> None:
+        """Call ``callback(key, alive)`` on the spin thread as matching tokens come and go."""
+        def on_change(key: str, alive: bool) -> None:
+            self.post(lambda: callback(key, alive))
+
+        self._handles.append(self.bus.watch_liveliness(self.key(relative), on_change))
+
     # ------------------------------------------------------------------ loop
     @property
     def stopping(self) -> bool:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 
+from escher.lockstep import declare_participant
 from escher.node import Node
 from escher.schemas import keys
 from escher.schemas.messages import JOINTS, JointCommand, JointState
@@ -46,6 +47,7 @@ def run(node: Node, args: argparse.Namespace) -> int:
 
     node.subscribe(keys.JOINTS, JointState, on_state)
     node.serve_config(lambda: ("linear", dict(params)), set_params)
+    declare_participant(node, args.joint)
     node.ready()
     node.spin()
     return 0

@@ -1,7 +1,7 @@
 """A toy lockstep plant for the demo stack: four integrating joints, no physics, no images.
 
 Each frame it publishes the clock and the joint state, waits until every live
-``demo-controller-*`` has answered that frame (or a wall-clock timeout, counted as a
+lockstep participant (:mod:`escher.lockstep`) has answered that frame (or a wall-clock timeout, counted as a
 miss), applies the position commands as rate-limited moves, and steps. After
 ``--frames`` frames it logs each joint's tracking error and exits, so the demo stack
 stops by itself. It exercises the pieces the real plant uses: typed messages,
@@ -14,6 +14,7 @@ import argparse
 import math
 import time
 
+from escher.lockstep import Barrier
 from escher.node import Node
 from escher.schemas import keys
 from escher.schemas.messages import JOINTS, Clock, JointCommand, JointReading, JointState
@@ -63,7 +64,7 @@ def reference(joint: str, t: float) -> float:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=90, help="frames to run before exiting")
     parser.add_argument("--controllers", type=int, default=4,
-                        help="controllers to wait for before the first frame")
+                        help="joints whose controllers must be up before the first frame")
     parser.add_argument("--startup-timeout", type=float, default=20.0)
     parser.add_argument("--answer-timeout", type=float, default=1.0,
                         help="wall seconds to wait for a frame's commands before counting a miss")
@@ -71,44 +72,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(node: Node, args: argparse.Namespace) -> int:
     plant = ToyPlant()
-    live: set[str] = set()
-    answered: set[str] = set()
-    misses = 0
+    barrier = Barrier(node)
     errors = {j: 0.0 for j in JOINTS}
 
-    def on_alive(key: str, alive: bool) -> None:
-        node.post(lambda: (live.add if alive else live.discard)(key.rsplit("/", 1)[-1]))
-
     def on_command(cmd: JointCommand) -> None:
-        if cmd.frame == plant.frame:
+        if barrier.answer(cmd.joint, cmd.frame):
             plant.command(cmd)
-            answered.add(f"demo-controller-{cmd.joint}")
 
-    node.bus.watch_liveliness(node.key(keys.alive("demo-controller-$*")), on_alive)
     node.subscribe("joint/*/command", JointCommand, on_command)
     clock = node.publisher(keys.CLOCK, Clock)
     joints = node.publisher(keys.JOINTS, JointState)
     def refuse(mode: str | None, params: dict) -> None:
         raise ValueError("the demo plant has no settable parameters")
 
-    node.serve_config(lambda: ("lockstep", {"frame": plant.frame, "misses": misses}), refuse)
+    node.serve_config(lambda: ("lockstep", {"frame": plant.frame, "misses": barrier.misses}), refuse)
     node.ready()
-    if not node.spin(lambda: len(live) >= args.controllers, timeout=args.startup_timeout):
-        node.log.error("only %d of %d controllers came up", len(live), args.controllers)
+    if not node.spin(lambda: len(barrier.joints) >= args.controllers, timeout=args.startup_timeout):
+        node.log.error("only %d of %d controllers came up", len(barrier.joints), args.controllers)
         return 1
-    node.log.info("controllers alive: %s", ", ".join(sorted(live)))
+    node.log.info("controllers alive for: %s", ", ".join(sorted(barrier.joints)))
     for _ in range(args.frames):
-        answered.clear()
+        barrier.begin(plant.frame)
         clock.put(Clock(t=plant.t, frame=plant.frame, clock="lockstep", period=plant.period, wall=time.time()))
         joints.put(plant.state())
-        if not node.spin(lambda: live <= answered, timeout=args.answer_timeout):
-            if node.stopping:
-                return 0
-            misses += 1
+        barrier.wait(args.answer_timeout)
+        if node.stopping:
+            return 0
         plant.step()
         for j in JOINTS:
             errors[j] += (plant.q[j] - reference(j, plant.t)) ** 2
     rms = {j: math.sqrt(errors[j] / args.frames) for j in JOINTS}
+    misses = barrier.misses
     node.log.info("ran %d frames, %d missed; tracking RMS (rad): %s", args.frames, misses,
                   ", ".join(f"{j}={v:.4f}" for j, v in rms.items()))
     print(f"demo: {args.frames} frames in lockstep, {misses} missed, "
