@@ -220,8 +220,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _guarded(command: str, call) -> int:
+    try:
+        return int(call() or 0)
+    except EscherError as exc:
+        print(f"{PROG} {command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    # `run` and `router` hand every later argument to the service's own parser
+    # (argparse's REMAINDER would swallow a leading --flag as the parent's).
+    if argv and argv[0] == "run" and len(argv) > 1 and not argv[1].startswith("-"):
+        from escher import service
+
+        return _guarded("run", lambda: service.main(argv[1], argv[2:]))
+    if argv and argv[0] == "router":
+        from escher.services.router.main import main as router_main
+
+        return _guarded("router", lambda: router_main(argv[1:]))
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

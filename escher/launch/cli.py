@@ -1,0 +1,201 @@
+"""``escher up | down | ps | logs``: the launcher's command line, docker-compose style.
+
+:func:`register` adds the sub-commands to any argparse ``subparsers`` object; each sets
+``func(args) -> int``. Errors in the user's input (a bad stack file, an unknown service)
+print one line and return 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import select
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from escher.errors import EscherError
+from escher.launch.control import down, launcher_alive, logs, ps, resolve_paths
+from escher.launch.stack import Stack, load_stack
+from escher.launch.state import StatePaths
+from escher.launch.supervisor import Supervisor, UpOptions
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _guard(func: Handler) -> Handler:
+    """Turn an EscherError into one line on stderr and exit code 2."""
+
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return func(args)
+        except EscherError as exc:
+            sys.stderr.write(f"escher: error: {exc}\n")
+            return 2
+
+    run.__doc__ = func.__doc__
+    return run
+
+
+def _load(args: argparse.Namespace) -> Stack:
+    stack = load_stack(args.file, project=args.project_name)
+    for note in stack.warnings:
+        sys.stderr.write(f"escher: warning: {note}\n")
+    return stack
+
+
+def _options(args: argparse.Namespace) -> UpOptions:
+    return UpOptions(services=list(args.services), profiles=list(args.profile or []),
+                     abort_on_exit=args.abort_on_container_exit,
+                     exit_code_from=args.exit_code_from, shutdown_timeout=args.timeout,
+                     wait_timeout=args.wait_timeout, ready_fd=args.ready_fd)
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    """Start the stack; in the foreground, supervise it until Ctrl-C or SIGTERM."""
+    if args.detach and (args.abort_on_container_exit or args.exit_code_from):
+        raise EscherError("--detach cannot be combined with --abort-on-container-exit or "
+                          "--exit-code-from (they need a foreground launcher)")
+    stack = _load(args)
+    paths = StatePaths(stack.state_dir())
+    previous = paths.read()
+    if previous is not None and previous.launcher_pid != os.getpid() and \
+            launcher_alive(previous):
+        raise EscherError(f"stack {stack.name} is already up (launcher pid "
+                          f"{previous.launcher_pid}); run `escher down` first")
+    if args.detach:
+        return _detach(args, stack, paths)
+    return Supervisor(stack, _options(args), paths).run()
+
+
+def _detach(args: argparse.Namespace, stack: Stack, paths: StatePaths) -> int:
+    """Re-exec this launcher in a new session and wait for its "ready" on a pipe."""
+    read_fd, write_fd = os.pipe()
+    argv = [sys.executable, "-m", "escher.launch", "up", str(stack.path),
+            "--ready-fd", str(write_fd), "-p", stack.name]
+    for flag, value in (("--timeout", args.timeout), ("--wait-timeout", args.wait_timeout)):
+        if value is not None:
+            argv += [flag, str(value)]
+    for profile in args.profile or []:
+        argv += ["--profile", profile]
+    argv += list(args.services)
+    paths.root.mkdir(parents=True, exist_ok=True)
+    with open(paths.launcher_log, "ab") as log:
+        child = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log,  # noqa: S603
+                                 stderr=subprocess.STDOUT, start_new_session=True,
+                                 pass_fds=(write_fd,))
+    os.close(write_fd)
+    limit = (args.wait_timeout or stack.x.health_timeout) * 2 + 30.0
+    answer = b""
+    deadline = time.monotonic() + limit
+    with os.fdopen(read_fd, "rb") as pipe:
+        while b"\n" not in answer and time.monotonic() < deadline:
+            ready, _, _ = select.select([pipe], [], [], deadline - time.monotonic())
+            chunk = os.read(pipe.fileno(), 4096) if ready else b""
+            if not chunk:
+                break
+            answer += chunk
+    text = answer.decode(errors="replace").strip()
+    if text == "ready":
+        sys.stdout.write(f"stack {stack.name} is up (launcher pid {child.pid}; "
+                         f"log {paths.launcher_log})\n")
+        return 0
+    detail = text.removeprefix("error: ") or "the launcher exited before the stack was ready"
+    sys.stderr.write(f"escher: error: {detail}; see {paths.launcher_log}\n")
+    return 1
+
+
+def _target(args: argparse.Namespace, positionals: list[str]) -> tuple[StatePaths, list[str]]:
+    """Split ``[FILE] [SERVICE...]``: the first positional is a FILE if it names one."""
+    file = None
+    if positionals and (positionals[0].endswith((".yaml", ".yml")) or
+                        Path(positionals[0]).is_file()):
+        file, positionals = positionals[0], positionals[1:]
+    return resolve_paths(file, args.project_name), positionals
+
+
+def cmd_down(args: argparse.Namespace) -> int:
+    """Stop the stack and wait until no process of it is left."""
+    paths, extra = _target(args, [args.file] if args.file else [])
+    if extra:
+        raise EscherError(f"down: {extra[0]!r} is not a stack file")
+    return down(paths, args.timeout)
+
+
+def cmd_ps(args: argparse.Namespace) -> int:
+    """List the stack's services."""
+    paths, extra = _target(args, [args.file] if args.file else [])
+    if extra:
+        raise EscherError(f"ps: {extra[0]!r} is not a stack file")
+    return ps(paths, args.json)
+
+
+def cmd_logs(args: argparse.Namespace) -> int:
+    """Print services' logs."""
+    paths, services = _target(args, list(args.args))
+    return logs(paths, services, args.follow, args.tail, prefix=not args.no_log_prefix)
+
+
+def _project_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("-p", "--project-name", metavar="PROJECT",
+                        help="project name (default: the file's top-level name)")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``up``, ``down``, ``ps`` and ``logs`` to an argparse sub-command set."""
+    up = subparsers.add_parser("up", help="start a stack (compose file) of services",
+                               description="Start the services of a Compose-format stack file "
+                               "as child processes, in dependency order.")
+    up.add_argument("file", metavar="FILE", help="stack file (Compose format)")
+    up.add_argument("services", metavar="SERVICE", nargs="*",
+                    help="start only these (and what they depend on)")
+    _project_arg(up)
+    up.add_argument("-d", "--detach", action="store_true",
+                    help="run in the background; return once services are started/healthy")
+    up.add_argument("--abort-on-container-exit", action="store_true",
+                    help="stop the whole stack when any service exits")
+    up.add_argument("--exit-code-from", metavar="SERVICE",
+                    help="return SERVICE's exit code (implies --abort-on-container-exit)")
+    up.add_argument("-t", "--timeout", type=float, metavar="SECONDS",
+                    help="shutdown grace period, overriding every stop_grace_period")
+    up.add_argument("--wait-timeout", type=float, metavar="SECONDS",
+                    help="how long a service may take to become healthy (default: "
+                    "x-escher.health_timeout, 30 s)")
+    up.add_argument("--profile", action="append", metavar="NAME",
+                    help="enable services of this profile (repeatable)")
+    up.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)
+    up.set_defaults(func=_guard(cmd_up))
+
+    dn = subparsers.add_parser("down", help="stop a stack started by `escher up`")
+    dn.add_argument("file", metavar="FILE", nargs="?", help="stack file")
+    _project_arg(dn)
+    dn.add_argument("-t", "--timeout", type=float, metavar="SECONDS",
+                    help="grace period before SIGKILL for leftover process groups")
+    dn.set_defaults(func=_guard(cmd_down))
+
+    pl = subparsers.add_parser("ps", help="list a stack's services")
+    pl.add_argument("file", metavar="FILE", nargs="?", help="stack file")
+    _project_arg(pl)
+    pl.add_argument("--json", action="store_true", help="machine-readable output")
+    pl.set_defaults(func=_guard(cmd_ps))
+
+    lg = subparsers.add_parser("logs", help="show a stack's service logs",
+                               usage="escher logs [-p PROJECT] [FILE] [SERVICE...] [-f] "
+                               "[--tail N] [--no-log-prefix]")
+    lg.add_argument("args", metavar="[FILE] SERVICE", nargs="*")
+    _project_arg(lg)
+    lg.add_argument("-f", "--follow", action="store_true", help="keep printing new lines")
+    lg.add_argument("-n", "--tail", type=int, metavar="N", help="only the last N lines")
+    lg.add_argument("--no-log-prefix", action="store_true", help="print lines without "
+                    "the 'name | ' prefix")
+    lg.set_defaults(func=_guard(cmd_logs))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m escher.launch``), used by ``up -d`` to re-exec."""
+    parser = argparse.ArgumentParser(prog="escher")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return int(args.func(args))

@@ -1,0 +1,96 @@
+"""One service's child process: spawn in its own process group, pump output, report exit.
+
+A :class:`Child` is one *generation* of a service (a restart makes a new one). Spawning
+is ``subprocess.Popen`` (fork + exec, never a bare fork of this Zenoh-using process) with
+``start_new_session=True``, so the child leads its own process group: the launcher stops
+the whole group, grandchildren included, and Ctrl-C at the terminal reaches only the
+launcher, which then stops the children in order.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from escher.launch.output import LogMux
+from escher.launch.state import group_alive, signal_group, wait_groups_gone
+
+
+@dataclass(frozen=True)
+class Exited:
+    """A child process ended; ``code`` follows the shell's rule (128 + N for signal N)."""
+
+    service: str
+    generation: int
+    code: int
+
+
+def exit_code(returncode: int) -> int:
+    """Popen's ``-N`` for "killed by signal N" becomes the shell's ``128 + N``."""
+    return 128 - returncode if returncode < 0 else returncode
+
+
+class Child:
+    """A running generation of a service, with its output pump and exit waiter."""
+
+    def __init__(self, service: str, generation: int, argv: list[str], env: Mapping[str, str],
+                 cwd: Path, mux: LogMux, post: Callable[[object], None]) -> None:
+        self.service, self.generation = service, generation
+        self.started = time.monotonic()
+        self.done = threading.Event()
+        self.code: int | None = None
+        self._popen = subprocess.Popen(  # noqa: S603 (argv comes from the user's stack file)
+            argv, env=dict(env), cwd=cwd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, start_new_session=True, close_fds=True)
+        self.pid = self._popen.pid  # == its process group id (start_new_session)
+        assert self._popen.stdout is not None
+        self._reader = threading.Thread(target=mux.pump, args=(service, self._popen.stdout),
+                                        name=f"escher-out-{service}", daemon=True)
+        self._reader.start()
+        self._waiter = threading.Thread(target=self._wait, args=(post,),
+                                        name=f"escher-wait-{service}", daemon=True)
+        self._waiter.start()
+
+    def _wait(self, post: Callable[[object], None]) -> None:
+        self.code = exit_code(self._popen.wait())
+        self.done.set()
+        post(Exited(self.service, self.generation, self.code))
+
+    @property
+    def running(self) -> bool:
+        return not self.done.is_set()
+
+    def uptime(self) -> float:
+        return time.monotonic() - self.started
+
+    def stop(self, sig: int, grace: float, forced: Callable[[], bool] = lambda: False) -> None:
+        """Send ``sig`` to the process group; SIGKILL the group if anything is left after
+        ``grace`` seconds (or as soon as ``forced()``), then wait for it to empty."""
+        if self.running or group_alive(self.pid):
+            signal_group(self.pid, sig)
+        deadline = time.monotonic() + grace
+        while time.monotonic() < deadline and not forced():
+            if self.done.wait(min(0.1, max(0.0, deadline - time.monotonic()))) \
+                    and not group_alive(self.pid):
+                break
+        if self.running or group_alive(self.pid):
+            signal_group(self.pid, signal.SIGKILL)
+        self.done.wait(2.0)
+        wait_groups_gone([self.pid], 2.0)
+
+    def join_output(self, timeout: float) -> None:
+        """Wait for the output pump to see EOF (the group has closed the pipe)."""
+        self._reader.join(timeout)
+
+
+def spawn_error(exc: OSError, argv: list[str]) -> str:
+    """One line saying why a command could not be started."""
+    reason = exc.strerror or str(exc)
+    return f"cannot run {argv[0]!r}: {reason}" + (
+        "" if os.path.isabs(argv[0]) else " (looked up on PATH)")
