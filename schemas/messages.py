@@ -113,10 +113,13 @@ class Frame(Message):
 
 
 class EyeTruth(_Part):
+    """The target as one eye really sees it (camera frame: x image right, y image down)."""
+
     visible: bool
-    azimuth: float = Field(description="target's horizontal angle from the optical axis, rad")
-    elevation: float = Field(description="target's vertical angle from the optical axis, rad (up +)")
+    horizontal: float = Field(description="atan2(x, z): angle towards image right, rad")
+    vertical: float = Field(description="atan2(y, hypot(x, z)): angle towards image down, rad")
     eccentricity: float = Field(ge=0.0, description="angle between target ray and optical axis, rad")
+    distance: float = Field(ge=0.0, description="from the camera centre, m")
     pixel: Vec2 | None = Field(None, description="projected position (x, y) px, if visible")
 
 

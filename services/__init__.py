@@ -5,6 +5,8 @@ implements it (``add_arguments`` and ``run``, see :mod:`escher.service`).
 """
 
 SERVICES: dict[str, str] = {
+    "plant": "escher.services.plant.service",
+    "oracle": "escher.services.oracle.service",
     "demo-plant": "escher.services.demo.plant",
     "demo-controller": "escher.services.demo.controller",
 }

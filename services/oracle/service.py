@@ -1,0 +1,108 @@
+"""The oracle baseline: one joint's gaze controller with the exact lens and kinematics.
+
+This is the "preprogrammed" approach of the paper's §3.1, for comparison only: it
+back-projects the target's pixels through the exact lens inverse and the head's
+forward kinematics, triangulates, and commands its joint to the closed-form solution
+(:class:`escher.services.plant.oracle.OracleGaze`). It runs as ``oracle-<joint>``, a
+lockstep participant like a learning controller, under the same 50 ms delay, so every
+experiment has a reference of what perfect calibration achieves. Nothing learned
+reads it.
+
+Input: vision's target observations (``--input vision``, the learners' own signals)
+or the plant's ground-truth pixels (``--input truth``: perfect perception too).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from escher.lockstep import declare_participant
+from escher.node import Node
+from escher.schemas import keys
+from escher.schemas.messages import (
+    EYES, JOINTS, GroundTruth, JointCommand, JointState, TargetObservation,
+)
+from escher.services.plant.oracle import OracleGaze
+
+
+class OracleJoint:
+    """Pure core: gathers one frame's inputs, answers with this joint's command."""
+
+    def __init__(self, joint: str, pan_share: float = 0.5) -> None:
+        if joint not in JOINTS:
+            raise ValueError(f"unknown joint {joint!r}; expected one of {JOINTS}")
+        self.joint = joint
+        self.gaze = OracleGaze(pan_share=pan_share)
+        self._frame = -1
+        self._q: dict[str, float] | None = None
+        self._pixels: dict[str, tuple[float, float] | None] = {}
+
+    def _reset(self, frame: int) -> None:
+        if frame != self._frame:
+            self._frame, self._q, self._pixels = frame, None, {}
+
+    def on_joints(self, state: JointState) -> JointCommand | None:
+        self._reset(state.frame)
+        self._q = {j: r.q for j, r in state.joints.items()}
+        return self._answer(state.t)
+
+    def on_observation(self, obs: TargetObservation) -> JointCommand | None:
+        if obs.frame < self._frame:
+            return None
+        self._reset(obs.frame)
+        self._pixels[obs.eye] = obs.centroid if obs.seen else None
+        return self._answer(obs.t)
+
+    def on_truth(self, truth: GroundTruth) -> JointCommand | None:
+        self._reset(truth.frame)
+        self._q = dict(truth.joints)
+        self._pixels = {eye: (truth.eyes[eye].pixel if eye in truth.eyes else None) for eye in EYES}
+        return self._answer(truth.t)
+
+    def _answer(self, t: float) -> JointCommand | None:
+        if self._q is None or len(self._pixels) < len(EYES):
+            return None
+        solution = self.gaze.solve(self._pixels, self._q)
+        frame, self._q = self._frame, None  # answer each frame once
+        if solution is None:
+            return JointCommand(t=t, frame=frame, joint=self.joint, kind="hold", mode="oracle")
+        return JointCommand(t=t, frame=frame, joint=self.joint, kind="position",
+                            value=solution[self.joint], mode="oracle")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--joint", required=True, choices=JOINTS)
+    parser.add_argument("--input", choices=["vision", "truth"], default="vision",
+                        help="target pixels from vision (default) or from the plant's ground truth")
+    parser.add_argument("--pan-share", type=float, default=0.5,
+                        help="share of the horizontal gaze shift taken by pan (0..1)")
+
+
+def service_name(args: argparse.Namespace) -> str:
+    return f"oracle-{args.joint}"
+
+
+def run(node: Node, args: argparse.Namespace) -> int:
+    core = OracleJoint(args.joint, args.pan_share)
+    out = node.publisher(keys.command(args.joint), JointCommand)
+
+    def send(cmd: JointCommand | None) -> None:
+        if cmd is not None:
+            out.put(cmd)
+
+    if args.input == "truth":
+        node.subscribe(keys.TRUTH, GroundTruth, lambda m: send(core.on_truth(m)))
+    else:
+        node.subscribe(keys.JOINTS, JointState, lambda m: send(core.on_joints(m)))
+        for eye in EYES:
+            node.subscribe(keys.target(eye), TargetObservation, lambda m: send(core.on_observation(m)))
+    node.serve_config(lambda: ("oracle", {"input": args.input, "pan_share": core.gaze.pan_share}),
+                      _refuse)
+    declare_participant(node, args.joint)
+    node.ready()
+    node.spin()
+    return 0
+
+
+def _refuse(mode: str | None, params: dict) -> None:
+    raise ValueError("the oracle's settings are fixed at start (its flags)")

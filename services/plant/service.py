@@ -1,0 +1,174 @@
+"""The plant service: the simulated head on the bus, in lockstep or in real time.
+
+Publishes, per frame: ``clock``, ``plant/joints``, ``plant/truth`` (scoring only),
+``plant/camera/left`` and ``plant/camera/right``; takes ``joint/*/command``. In
+lockstep it waits for every live participant (:mod:`escher.lockstep`) to answer each
+frame (or ``--answer-timeout``, a counted miss); in realtime it keeps the wall clock
+and counts late frames. ``--frames``/``--duration`` bound a run (exit 0 at the end).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from escher.errors import ConfigError
+from escher.lockstep import Barrier
+from escher.node import Node
+from escher.schemas import keys
+from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState
+
+from .core import Capture, PlantCore, PlantSettings
+from .driver import SimDriver
+from .stimuli import FixedLight, Scenario, SmoothLight
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", metavar="FILE", help="scenario file (YAML or JSON); default: a smoothly moving light")
+    parser.add_argument("--stimulus", choices=["smooth_light", "fixed_light"],
+                        help="a built-in stimulus instead of a scenario file")
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    parser.add_argument("--fps", type=float, default=30.0, help="frame rate, Hz (default 30)")
+    parser.add_argument("--delay", type=float, default=0.05, help="capture to command applied, s (default 0.05)")
+    parser.add_argument("--answer-timeout", type=float, default=1.0,
+                        help="lockstep: wall s to wait for a frame's commands before counting a miss")
+    parser.add_argument("--participants", type=int, default=0,
+                        help="lockstep: joints whose controllers must be up before the first frame")
+    parser.add_argument("--startup-timeout", type=float, default=30.0)
+    bound = parser.add_mutually_exclusive_group()
+    bound.add_argument("--frames", type=int, help="stop after this many frames")
+    bound.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    if args.scenario:
+        path = Path(args.scenario)
+        if not path.is_file():
+            raise ConfigError(f"scenario file {path} does not exist")
+        try:
+            scenario = Scenario.from_file(path)
+        except ValueError as exc:
+            raise ConfigError(f"scenario {path}: {exc}") from exc
+    elif args.stimulus == "fixed_light":
+        scenario = Scenario(name="fixed_light", stimulus=FixedLight())
+    else:
+        scenario = Scenario(name="smooth_light", stimulus=SmoothLight())
+    if args.seed is not None:
+        scenario = scenario.model_copy(update={"seed": args.seed})
+    return scenario
+
+
+class _Publishers:
+    def __init__(self, node: Node) -> None:
+        self.clock = node.publisher(keys.CLOCK, Clock)
+        self.joints = node.publisher(keys.JOINTS, JointState)
+        self.truth = node.publisher(keys.TRUTH, GroundTruth)
+        self.cameras = {eye: node.publisher(keys.camera(eye), Frame) for eye in EYES}
+
+    def publish(self, capture: Capture) -> None:
+        self.clock.put(capture.clock)
+        self.joints.put(capture.joints)
+        if capture.truth is not None:
+            self.truth.put(capture.truth)
+        for eye, frame in capture.frames.items():
+            self.cameras[eye].put(frame)
+
+
+def run(node: Node, args: argparse.Namespace) -> int:
+    settings = PlantSettings(clock=args.clock, frame_rate_hz=args.fps, delay_s=args.delay,
+                             answer_timeout_s=args.answer_timeout)
+    scenario = scenario_from_args(args)
+    driver = SimDriver(scenario)
+    core = PlantCore(driver, settings)
+    try:
+        return _serve(node, args, core)
+    finally:
+        driver.close()
+
+
+def _last_frame(args: argparse.Namespace, core: PlantCore) -> int | None:
+    if args.frames is not None:
+        return args.frames
+    if args.duration is not None:
+        return int(round(args.duration * core.settings.frame_rate_hz))
+    return None
+
+
+def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
+    pubs = _Publishers(node)
+    barrier = Barrier(node)
+    late = [0]
+
+    def on_command(cmd: JointCommand) -> None:
+        if core.settings.clock == "lockstep":
+            if core.submit(cmd):
+                barrier.answer(cmd.joint, cmd.frame)
+            else:
+                raise ValueError(f"stale command for frame {cmd.frame} (current {core.frame})")
+        else:
+            core.submit(cmd, now=core.driver.time)
+
+    def get_config():
+        return core.settings.clock, {
+            "frame": core.frame, "fps": core.settings.frame_rate_hz, "delay_s": core.settings.delay_s,
+            "misses": barrier.misses, "late": late[0], "applied": core.applied, "stale": core.stale,
+            "refused": len(core.refused),
+        }
+
+    def set_config(mode, params):
+        raise ValueError("the plant's settings are fixed at start (its flags); nothing is settable at run time")
+
+    node.subscribe("joint/*/command", JointCommand, on_command)
+    node.serve_config(get_config, set_config)
+    node.ready()
+    if args.participants and not node.spin(lambda: len(barrier.joints) >= args.participants,
+                                           timeout=args.startup_timeout):
+        node.log.error("only %s of %d controllers came up", sorted(barrier.joints), args.participants)
+        return 1
+    last = _last_frame(args, core)
+    node.log.info("%s clock, %.0f Hz, delay %.0f ms, scenario %s (seed %d)", core.settings.clock,
+                  core.settings.frame_rate_hz, core.settings.delay_s * 1e3,
+                  core.driver.scenario.name, core.driver.scenario.seed)
+    if core.settings.clock == "lockstep":
+        _lockstep(node, core, pubs, barrier, last)
+    else:
+        late[0] = _realtime(node, core, pubs, last)
+    node.log.info("stopped at frame %d: %d misses, %d late, %d stale, %d refused commands",
+                  core.frame, barrier.misses, late[0], core.stale, len(core.refused))
+    return 0
+
+
+def _lockstep(node: Node, core: PlantCore, pubs: _Publishers, barrier: Barrier, last: int | None) -> None:
+    while not node.stopping and (last is None or core.frame < last):
+        barrier.begin(core.frame)
+        pubs.publish(core.capture(time.time()))
+        barrier.wait(core.settings.answer_timeout_s)
+        if node.stopping:
+            break
+        core.advance()
+
+
+def _realtime(node: Node, core: PlantCore, pubs: _Publishers, last: int | None) -> int:
+    """Keep sim time equal to wall time since start; returns the number of late frames."""
+    start = time.monotonic()
+    late = 0
+    while not node.stopping and (last is None or core.frame < last):
+        due = start + core.frame_time(core.frame)
+        # Until the frame is due, handle commands and apply each at its own time.
+        while not node.stopping:
+            now = time.monotonic()
+            if now >= due:
+                break
+            nxt = core.next_due()
+            wake = due if nxt is None else min(due, start + nxt)
+            node.spin_once(max(0.0, wake - now))
+            core.run_to(min(time.monotonic(), due) - start)
+        now = time.monotonic()
+        if now - due > core.period / 2:
+            late += 1
+        core.run_to(core.frame_time(core.frame))
+        pubs.publish(core.capture(time.time()))
+        core.frame += 1
+    return late
