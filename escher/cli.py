@@ -122,6 +122,25 @@ def cmd_health(args: argparse.Namespace) -> int:
     return 0 if tokens else 1
 
 
+def cmd_snapshot(args: argparse.Namespace) -> int:
+    from escher.services.plant import snapshot
+    from escher.services.plant.service import scenario_from_args
+
+    if args.live:
+        bus = _open_bus(args)
+        try:
+            images = snapshot.live(bus, args.head, timeout=args.timeout)
+        except TimeoutError as exc:
+            raise EscherError(str(exc)) from exc
+        finally:
+            bus.close()
+    else:
+        images = snapshot.offline(scenario_from_args(args), args.at)
+    for path in snapshot.write(images, Path(args.out)):
+        print(path)
+    return 0
+
+
 def _parse_assignment(text: str) -> tuple[str, object]:
     name, sep, raw = text.partition("=")
     if not sep or not name:
@@ -202,6 +221,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window", type=_positive, default=5.0, help="seconds to listen (default 5)")
     _add_bus_flags(p)
     p.set_defaults(func=cmd_hz)
+
+    p = sub.add_parser("snapshot", help="write both eyes' foveated views as PNG")
+    p.add_argument("--out", default="snapshot", help="output folder (default ./snapshot)")
+    p.add_argument("--live", action="store_true", help="from a running head instead of a fresh simulation")
+    p.add_argument("--head", default=os.environ.get("ESCHER_HEAD", "head"))
+    p.add_argument("--timeout", type=_positive, default=10.0)
+    p.add_argument("--scenario", metavar="FILE", help="offline: scenario file")
+    p.add_argument("--stimulus", choices=["smooth_light", "fixed_light"], help="offline: built-in stimulus")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--at", type=float, default=0.0, help="offline: simulated time of the snapshot, s")
+    _add_bus_flags(p)
+    p.set_defaults(func=cmd_snapshot)
 
     p = sub.add_parser("health", help="exit 0 if a liveliness token matching KEYEXPR is present")
     p.add_argument("keyexpr", help="for example escher/head/alive/plant")
