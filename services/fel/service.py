@@ -1,0 +1,121 @@
+"""A joint's feedback-error-learning controller as a process: ``fel-<joint>``.
+
+Subscribes to its eyes' target observations, the plant's joint state (it reads only
+its own joint) and memory prototypes for its joint; publishes its joint's command and
+diagnostics every frame. It never hears the other controllers: coordination comes
+through the body. Weights are checkpointed atomically every ``--checkpoint-every``
+seconds and on shutdown, and restored on start, so a restarted controller keeps what
+it learned (delete the checkpoint to start from scratch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+from escher.lockstep import declare_participant
+from escher.node import Node
+from escher.schemas import keys
+from escher.schemas.messages import (
+    JOINTS, FelDiagnostics, JointCommand, JointState, Prototype, TargetObservation,
+)
+
+from .core import MODES, FelController, FelParams, Step
+from .signals import FrameGather
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--joint", required=True, choices=JOINTS)
+    parser.add_argument("--mode", choices=MODES, default="adaptive")
+    parser.add_argument("--control", choices=["position", "velocity"], default="position")
+    parser.add_argument("--gain", type=float, help="reflex gain, rad per px (default 3e-4)")
+    parser.add_argument("--learning-rate", type=float, help="default 0.02")
+    parser.add_argument("--hidden", type=int, help="hidden units (default 12)")
+    parser.add_argument("--delay-frames", type=int, help="loop delay in frames (default 2)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--checkpoint", metavar="FILE",
+                        help="weights file (default .escher/checkpoints/<head>/fel-<joint>.npz; 'none' disables)")
+    parser.add_argument("--checkpoint-every", type=float, default=5.0, help="wall seconds between checkpoints")
+
+
+def service_name(args: argparse.Namespace) -> str:
+    return f"fel-{args.joint}"
+
+
+def params_from_args(args: argparse.Namespace) -> FelParams:
+    values: dict[str, object] = {"joint": args.joint, "control": args.control, "seed": args.seed}
+    for name in ("gain", "learning_rate", "hidden", "delay_frames"):
+        if getattr(args, name) is not None:
+            values[name] = getattr(args, name)
+    return FelParams(**values)
+
+
+def checkpoint_path(args: argparse.Namespace, head: str) -> Path | None:
+    if args.checkpoint == "none":
+        return None
+    if args.checkpoint:
+        return Path(args.checkpoint)
+    root = Path(os.environ.get("ESCHER_STATE_DIR", ".escher"))
+    return root / "checkpoints" / head / f"fel-{args.joint}.npz"
+
+
+def run(node: Node, args: argparse.Namespace) -> int:
+    controller = FelController(params_from_args(args), mode=args.mode)
+    path = checkpoint_path(args, node.head)
+    if path is not None and path.is_file():
+        controller.restore(path)
+        node.log.info("restored %s (%d updates, mode %s)", path, controller.net.updates, controller.mode)
+    gather = FrameGather(args.joint)
+    command = node.publisher(keys.command(args.joint), JointCommand)
+    diagnostics = node.publisher(keys.diagnostics(args.joint), FelDiagnostics)
+
+    def answer(inp) -> None:
+        if inp is None:
+            return
+        step = controller.step(inp)
+        command.put(_command(args.joint, inp.t, step, controller.mode))
+        diagnostics.put(_diagnostics(args.joint, inp.t, step, controller))
+
+    def set_config(mode: str | None, params: dict) -> None:
+        if mode is not None and mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; expected one of {list(MODES)}")
+        if params:
+            controller.update_params(params)
+        if mode is not None:
+            controller.set_mode(mode)
+
+    node.subscribe(keys.JOINTS, JointState, lambda m: answer(gather.add_state(m)))
+    for eye in gather.eyes:
+        node.subscribe(keys.target(eye), TargetObservation, lambda m: answer(gather.add_observation(m)))
+    node.subscribe(keys.prototype(args.joint), Prototype, controller.play)
+    node.serve_config(lambda: (controller.mode, controller.config()), set_config)
+    declare_participant(node, args.joint)
+    node.ready()
+    last_save = time.monotonic()
+    try:
+        while not node.stopping:
+            node.spin(timeout=max(0.05, args.checkpoint_every))
+            if path is not None and time.monotonic() - last_save >= args.checkpoint_every:
+                controller.save(path)
+                last_save = time.monotonic()
+    finally:
+        if path is not None:
+            controller.save(path)
+            node.log.info("saved %s (%d updates)", path, controller.net.updates)
+    return 0
+
+
+def _command(joint: str, t: float, step: Step, mode: str) -> JointCommand:
+    return JointCommand(t=t, frame=step.frame, joint=joint, kind=step.kind, value=step.value,
+                        u_fb=step.u_fb, u_nn=step.u_nn, mode=mode)
+
+
+def _diagnostics(joint: str, t: float, step: Step, controller: FelController) -> FelDiagnostics:
+    return FelDiagnostics(
+        t=t, frame=step.frame, joint=joint, mode=controller.mode, signal=step.signal,
+        u_fb=step.u_fb, u_nn=step.u_nn, dominance=min(1.0, max(0.0, step.dominance)),
+        weight_norm=controller.net.weight_norm(), learning_rate=controller.params.learning_rate,
+        learning=step.learned,
+    )

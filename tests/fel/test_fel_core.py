@@ -1,0 +1,160 @@
+"""The FEL controller core on a delayed, lens-nonlinear one-joint eye (no Zenoh)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from escher.schemas.messages import Prototype
+from escher.services.fel import toyplant as tp
+from escher.services.fel.core import FelController, FelParams, JointInput
+from escher.services.fel.network import Network
+
+
+def trial(mode: str, target, frames: int = 3600, **params):
+    controller = FelController(FelParams(joint="vergence_right", **params), mode=mode)
+    targets: list[float] = []
+    errors = tp.run(controller, target, frames, targets=targets)
+    return controller, errors, targets
+
+
+def rms(errors: np.ndarray) -> float:
+    return float(np.sqrt(np.nanmean(errors**2)))
+
+
+def test_adaptive_acquires_jumps_much_faster_than_linear_and_network_dominates():
+    _, e_lin, t_lin = trial("linear", tp.jumps(0))
+    ctl, e_ada, t_ada = trial("adaptive", tp.jumps(0))
+    lin = np.median(tp.acquisition_frames(e_lin, t_lin)[-20:])
+    ada = np.median(tp.acquisition_frames(e_ada, t_ada)[-20:])
+    assert lin >= 20  # the crude reflex alone is slow in the periphery
+    assert ada <= lin / 4, (lin, ada)
+    assert ctl.dominance > 0.5
+    assert ctl.net.updates > 1000
+
+
+def test_adaptive_pursuit_error_well_below_linear():
+    _, e_lin, _ = trial("linear", tp.smooth(1))
+    _, e_ada, _ = trial("adaptive", tp.smooth(1))
+    assert rms(e_ada[-900:]) < 0.4 * rms(e_lin[-900:])
+
+
+def test_crediting_the_wrong_frame_is_worse():
+    """u_fb(k) must train the output of frame k - delay; crediting frame k itself fails."""
+    _, aligned, _ = trial("adaptive", tp.smooth(1), delay_frames=2)
+    _, misaligned, _ = trial("adaptive", tp.smooth(1), delay_frames=0)
+    assert rms(aligned[-900:]) < 0.5 * rms(misaligned[-900:])
+
+
+def test_same_seed_same_controller():
+    a = trial("adaptive", tp.jumps(2), frames=600, seed=5)[1]
+    b = trial("adaptive", tp.jumps(2), frames=600, seed=5)[1]
+    c = trial("adaptive", tp.jumps(2), frames=600, seed=6)[1]
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def net(seed: int = 0) -> Network:
+    return Network(np.ones(3), 1.0, 4, np.random.default_rng(seed))
+
+
+def test_learning_moves_the_output_towards_the_error():
+    n = net()
+    x = np.array([0.3, -0.2, 0.5])
+    before, cache = n.forward(x)
+    n.learn(cache, 0.5, rate=0.1, momentum=0.0, decay=0.0)
+    after, _ = n.forward(x)
+    assert after > before
+
+
+def test_momentum_accumulates_repeated_steps():
+    x = np.array([0.3, -0.2, 0.5])
+    a, b = net(), net()
+    _, cache = a.forward(x)
+    a.learn(cache, 0.1, rate=0.05, momentum=0.0, decay=0.0)
+    first = a.w2 - b.w2
+    w_before = a.w2.copy()
+    a.learn(cache, 0.1, rate=0.05, momentum=0.0, decay=0.0)
+    c = net()
+    c.learn(cache, 0.1, rate=0.05, momentum=0.9, decay=0.0)
+    c.learn(cache, 0.1, rate=0.05, momentum=0.9, decay=0.0)
+    # Without momentum two steps are equal; with it the second is 1.9 times the first.
+    np.testing.assert_allclose(a.w2 - w_before, first, rtol=1e-9)
+    np.testing.assert_allclose(c.w2 - b.w2, first * (1 + 1.9), rtol=1e-9)
+
+
+def test_weight_decay_shrinks_weights_without_error():
+    n = net()
+    norm = n.weight_norm()
+    _, cache = n.forward(np.zeros(3))
+    for _ in range(50):
+        n.learn(cache, 0.0, rate=0.1, momentum=0.0, decay=0.1)
+    assert n.weight_norm() == pytest.approx(norm * (1 - 0.01) ** 50, rel=1e-6)
+
+
+def inp(frame: int, e: float = 100.0, seen: bool = True) -> JointInput:
+    return JointInput(frame=frame, t=frame / 30, seen=seen, error=(e, 0.0), q=0.1)
+
+
+def test_modes():
+    c = FelController(FelParams(joint="pan"), mode="linear")
+    s = c.step(inp(0))
+    assert s.kind == "position" and s.u_nn == 0.0 and s.u_fb == pytest.approx(-3e-4 * 100)
+    assert s.value == pytest.approx(0.1 + s.u_fb)
+    c.set_mode("fixed")
+    for k in range(1, 5):
+        s = c.step(inp(k))
+    assert s.u_nn != 0.0 and c.net.updates == 0
+    c.set_mode("adaptive")
+    for k in range(5, 10):
+        c.step(inp(k))
+    assert c.net.updates > 0
+    c.set_mode("held")
+    assert c.step(inp(10)).kind == "hold"
+    assert c.step(inp(11, seen=False)).kind == "hold"
+    with pytest.raises(ValueError, match="unknown mode"):
+        c.set_mode("turbo")
+    with pytest.raises(ValueError):
+        c.update_params({"gain": -1.0})
+    with pytest.raises(ValueError, match="cannot change"):
+        c.update_params({"hidden": 3})
+    assert c.params.gain == 3e-4
+    c.update_params({"gain": 1e-4})
+    assert c.params.gain == 1e-4
+
+
+def test_velocity_control_uses_flow():
+    c = FelController(FelParams(joint="tilt", control="velocity"), mode="linear")
+    s = c.step(JointInput(frame=0, t=0.0, seen=True, error=(0.0, 10.0), flow=(0.0, 200.0), horizontal=False))
+    assert s.kind == "velocity"
+    assert s.u_fb == pytest.approx(-(3e-4 * 200 + 4.5e-3 * 10))
+
+
+def test_checkpoint_round_trip(tmp_path):
+    a = FelController(FelParams(joint="vergence_left"), mode="adaptive")
+    tp.run(a, tp.smooth(3), 300)
+    path = tmp_path / "fel.npz"
+    a.save(path)
+    assert [p.name for p in tmp_path.iterdir()] == ["fel.npz"]  # no temporary left behind
+    b = FelController(FelParams(joint="vergence_left", seed=9), mode="linear")
+    b.restore(path)
+    assert b.mode == "adaptive" and b.net.updates == a.net.updates
+    x = np.array([50.0, 3.0, 10.0, 0.0, 0.1, 0.0, 0.01, 0.0])
+    assert a.net.forward(x)[0] == b.net.forward(x)[0]
+    with pytest.raises(ValueError, match="checkpoint is for"):
+        FelController(FelParams(joint="pan")).restore(path)
+
+
+def test_prototype_playback_then_resume():
+    c = FelController(FelParams(joint="pan"), mode="adaptive")
+    c.play(Prototype(t=0, frame=10, joint="pan", class_id=1, kind="velocity", values=[0.5, -0.5],
+                     frames_per_sample=2))
+    assert c.mode == "playback"
+    kinds = [c.step(inp(k)) for k in range(8, 16)]
+    assert [s.value for s in kinds[2:6]] == [0.5, 0.5, -0.5, -0.5]
+    assert all(not s.learned for s in kinds[2:6])
+    assert c.mode == "adaptive"
+    with pytest.raises(ValueError, match="prototype for"):
+        c.play(Prototype(t=0, frame=0, joint="tilt", class_id=1, values=[0.0]))
