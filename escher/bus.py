@@ -41,7 +41,7 @@ class PendingQuery(Protocol):
 
 
 class Bus(Protocol):
-    def put(self, key: str, payload: bytes, *, express: bool = False) -> None: ...
+    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False) -> None: ...
 
     def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle: ...
 
@@ -115,23 +115,26 @@ class ZenohBus:
 
         self._zenoh = zenoh
         self.session = session
-        self._publishers: dict[tuple[str, bool], Any] = {}
+        self._publishers: dict[tuple[str, bool, bool], Any] = {}
         self._lock = threading.Lock()
 
     @classmethod
     def open(cls, settings: Any) -> "ZenohBus":
         return cls(settings.open())
 
-    def _publisher(self, key: str, express: bool) -> Any:
+    def _publisher(self, key: str, express: bool, droppable: bool) -> Any:
         with self._lock:
-            pub = self._publishers.get((key, express))
+            pub = self._publishers.get((key, express, droppable))
             if pub is None:
-                pub = self.session.declare_publisher(key, express=express)
-                self._publishers[(key, express)] = pub
+                # Lockstep must not lose a message: block when congested, unless the
+                # stream prefers its newest sample (realtime camera frames).
+                cc = self._zenoh.CongestionControl.DROP if droppable else self._zenoh.CongestionControl.BLOCK
+                pub = self.session.declare_publisher(key, express=express, congestion_control=cc)
+                self._publishers[(key, express, droppable)] = pub
             return pub
 
-    def put(self, key: str, payload: bytes, *, express: bool = False) -> None:
-        self._publisher(key, express).put(payload)
+    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False) -> None:
+        self._publisher(key, express, droppable).put(payload)
 
     def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
         def on_sample(sample: Any) -> None:
@@ -230,7 +233,7 @@ class MemoryBus:
         with self._net["lock"]:
             return list(self._net[table])
 
-    def put(self, key: str, payload: bytes, *, express: bool = False) -> None:
+    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False) -> None:
         for expr, callback in self._snapshot("subs"):
             if keyexpr_matches(expr, key):
                 callback(key, bytes(payload))

@@ -192,6 +192,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     register(sub)
 
+    from escher.services.recorder.cli import register as register_recordings
+
+    register_recordings(sub)
+
     p = sub.add_parser("demo", help="run the demo stack: it starts, exchanges messages, stops by itself")
     p.add_argument("--stack", help="stack file (default deploy/demo.yaml)")
     p.set_defaults(func=cmd_demo)

@@ -2,8 +2,10 @@
 
 A service that commands a joint declares, besides its ``alive/<service>`` token, a
 *participant* token ``lockstep/<joint>/<service>``. The plant watches those tokens:
-for frame k it waits until every live participant has sent a command for frame k,
-or a wall-clock timeout passes (counted as a miss, never silent). A participant that
+before it runs past the time at which frame k's commands apply, it waits until every
+live participant has sent a command for frame k, or a wall-clock timeout passes
+(counted as a miss, never silent). Several frames may be open at once (the plant
+captures ahead of its answers, see :mod:`escher.services.plant.core`). A participant that
 dies withdraws its token (at once on SIGKILL, when its link closes), so the plant stops
 waiting for it instead of timing out on every frame.
 """
@@ -32,8 +34,7 @@ class Barrier:
 
     node: Node
     participants: dict[str, set[str]] = field(default_factory=dict)  # joint -> services
-    frame: int = -1
-    answered: set[str] = field(default_factory=set)  # joints answered for ``frame``
+    answered: dict[int, set[str]] = field(default_factory=dict)  # open frame -> joints answered
     misses: int = 0
 
     def __post_init__(self) -> None:
@@ -51,25 +52,57 @@ class Barrier:
         """Joints with at least one live participant."""
         return set(self.participants)
 
-    def begin(self, frame: int) -> None:
-        self.frame, self.answered = frame, set()
+    def open(self, frame: int) -> None:
+        """A frame was published: its answers are now expected."""
+        self.answered.setdefault(frame, set())
 
     def answer(self, joint: str, frame: int) -> bool:
-        """Record a command; True if it answers the current frame."""
-        if frame != self.frame:
+        """Record a command; True if it answers an open frame."""
+        if frame not in self.answered:
             return False
-        self.answered.add(joint)
+        self.answered[frame].add(joint)
         return True
 
-    def complete(self) -> bool:
-        return self.joints <= self.answered
+    def complete(self, through: int) -> bool:
+        """Every open frame up to ``through`` is answered by every live participant."""
+        joints = self.joints
+        return all(joints <= got for f, got in self.answered.items() if f <= through)
 
-    def wait(self, timeout: float) -> bool:
-        """Spin until every live participant answered, or ``timeout`` (a counted miss)."""
-        if self.node.spin(self.complete, timeout=timeout):
-            return True
-        if not self.node.stopping:
-            self.misses += 1
-            missing = sorted(self.joints - self.answered)
-            self.node.log.warning("frame %d: no command from %s within %.2f s", self.frame, missing, timeout)
-        return False
+    def wait(self, through: int, timeout: float) -> bool:
+        """Spin until frames up to ``through`` are answered, or ``timeout`` (a miss per
+        unanswered frame); then close those frames (a later answer to them is stale)."""
+        done = self.node.spin(lambda: self.complete(through), timeout=timeout)
+        for f in sorted(f for f in self.answered if f <= through):
+            missing = sorted(self.joints - self.answered.pop(f))
+            if missing and not self.node.stopping:
+                self.misses += 1
+                self.node.log.warning("frame %d: no command from %s within %.2f s", f, missing, timeout)
+        return done
+
+
+class FrameAssembler:
+    """Gathers the parts of each frame (joint state, each eye's observation…) that
+    arrive separately and out of step: the plant captures ahead of its answers, so the
+    next frame's parts may come before this frame's last one. :meth:`add` returns a
+    frame's parts once all ``required`` ones are in, once per frame; parts of frames
+    already handed over are ignored, and at most ``keep`` frames wait at a time."""
+
+    def __init__(self, required: tuple[str, ...], keep: int = 8) -> None:
+        self.required = required
+        self.keep = keep
+        self.done = -1
+        self._parts: dict[int, dict[str, object]] = {}
+
+    def add(self, frame: int, name: str, part: object) -> dict[str, object] | None:
+        if frame <= self.done or name not in self.required:
+            return None
+        parts = self._parts.setdefault(frame, {})
+        parts[name] = part
+        if len(parts) < len(self.required):
+            while len(self._parts) > self.keep:
+                del self._parts[min(self._parts)]
+            return None
+        self.done = frame
+        for f in [f for f in self._parts if f <= frame]:
+            del self._parts[f]
+        return parts

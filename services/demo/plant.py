@@ -92,10 +92,10 @@ def run(node: Node, args: argparse.Namespace) -> int:
         return 1
     node.log.info("controllers alive for: %s", ", ".join(sorted(barrier.joints)))
     for _ in range(args.frames):
-        barrier.begin(plant.frame)
+        barrier.open(plant.frame)
         clock.put(Clock(t=plant.t, frame=plant.frame, clock="lockstep", period=plant.period, wall=time.time()))
         joints.put(plant.state())
-        barrier.wait(args.answer_timeout)
+        barrier.wait(plant.frame, args.answer_timeout)
         if node.stopping:
             return 0
         plant.step()

@@ -9,6 +9,7 @@ image the target is).
 
 from __future__ import annotations
 
+from escher.lockstep import FrameAssembler
 from escher.schemas.messages import JointReading, JointState, TargetObservation
 
 from .core import JointInput
@@ -36,37 +37,24 @@ def joint_input(joint: str, frame: int, t: float, observations: dict[str, Target
 
 
 class FrameGather:
-    """Collects, per frame, the joint state and the observations of the eyes a joint
-    needs; :meth:`complete` hands a frame's inputs over once, then forgets older frames."""
+    """Per frame, the joint state and the observations of the eyes this joint needs;
+    each ``add_*`` returns the frame's :class:`JointInput` once all have arrived."""
 
     def __init__(self, joint: str) -> None:
         self.joint = joint
         self.eyes = JOINT_EYES[joint]
-        self._frame = -1
-        self._state: JointState | None = None
-        self._obs: dict[str, TargetObservation] = {}
-        self.answered = -1
-
-    def _at(self, frame: int) -> bool:
-        if frame <= self.answered or frame < self._frame:
-            return False  # a late duplicate or an old frame: already answered or superseded
-        if frame > self._frame:
-            self._frame, self._state, self._obs = frame, None, {}
-        return True
+        self._frames = FrameAssembler(("state", *self.eyes))
 
     def add_state(self, state: JointState) -> JointInput | None:
-        if self._at(state.frame):
-            self._state = state
-        return self.complete()
+        return self._input(self._frames.add(state.frame, "state", state))
 
     def add_observation(self, obs: TargetObservation) -> JointInput | None:
-        if obs.eye in self.eyes and self._at(obs.frame):
-            self._obs[obs.eye] = obs
-        return self.complete()
+        return self._input(self._frames.add(obs.frame, obs.eye, obs))
 
-    def complete(self) -> JointInput | None:
-        if self._state is None or any(e not in self._obs for e in self.eyes) or self._frame <= self.answered:
+    def _input(self, parts: dict[str, object] | None) -> JointInput | None:
+        if parts is None:
             return None
-        self.answered = self._frame
-        state = self._state
-        return joint_input(self.joint, state.frame, state.t, self._obs, state.joints[self.joint])
+        state = parts["state"]
+        assert isinstance(state, JointState)
+        observations = {e: parts[e] for e in self.eyes}
+        return joint_input(self.joint, state.frame, state.t, observations, state.joints[self.joint])  # type: ignore[arg-type]

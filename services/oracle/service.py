@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from escher.lockstep import declare_participant
+from escher.lockstep import FrameAssembler, declare_participant
 from escher.node import Node
 from escher.schemas import keys
 from escher.schemas.messages import (
@@ -33,37 +33,33 @@ class OracleJoint:
             raise ValueError(f"unknown joint {joint!r}; expected one of {JOINTS}")
         self.joint = joint
         self.gaze = OracleGaze(pan_share=pan_share)
-        self._frame = -1
-        self._q: dict[str, float] | None = None
-        self._pixels: dict[str, tuple[float, float] | None] = {}
-
-    def _reset(self, frame: int) -> None:
-        if frame != self._frame:
-            self._frame, self._q, self._pixels = frame, None, {}
+        self._frames = FrameAssembler(("state", *EYES))
 
     def on_joints(self, state: JointState) -> JointCommand | None:
-        self._reset(state.frame)
-        self._q = {j: r.q for j, r in state.joints.items()}
-        return self._answer(state.t)
+        return self._answer(self._frames.add(state.frame, "state", state))
 
     def on_observation(self, obs: TargetObservation) -> JointCommand | None:
-        if obs.frame < self._frame:
-            return None
-        self._reset(obs.frame)
-        self._pixels[obs.eye] = obs.centroid if obs.seen else None
-        return self._answer(obs.t)
+        return self._answer(self._frames.add(obs.frame, obs.eye, obs))
 
     def on_truth(self, truth: GroundTruth) -> JointCommand | None:
-        self._reset(truth.frame)
-        self._q = dict(truth.joints)
-        self._pixels = {eye: (truth.eyes[eye].pixel if eye in truth.eyes else None) for eye in EYES}
-        return self._answer(truth.t)
+        q = dict(truth.joints)
+        pixels = {eye: (truth.eyes[eye].pixel if eye in truth.eyes else None) for eye in EYES}
+        return self._command(truth.frame, truth.t, pixels, q)
 
-    def _answer(self, t: float) -> JointCommand | None:
-        if self._q is None or len(self._pixels) < len(EYES):
+    def _answer(self, parts: dict[str, object] | None) -> JointCommand | None:
+        if parts is None:
             return None
-        solution = self.gaze.solve(self._pixels, self._q)
-        frame, self._q = self._frame, None  # answer each frame once
+        state = parts["state"]
+        assert isinstance(state, JointState)
+        pixels = {}
+        for eye in EYES:
+            obs = parts[eye]
+            assert isinstance(obs, TargetObservation)
+            pixels[eye] = obs.centroid if obs.seen else None
+        return self._command(state.frame, state.t, pixels, {j: r.q for j, r in state.joints.items()})
+
+    def _command(self, frame: int, t: float, pixels: dict, q: dict[str, float]) -> JointCommand:
+        solution = self.gaze.solve(pixels, q)
         if solution is None:
             return JointCommand(t=t, frame=frame, joint=self.joint, kind="hold", mode="oracle")
         return JointCommand(t=t, frame=frame, joint=self.joint, kind="position",

@@ -3,9 +3,14 @@
 Frame k is exposed at ``t_k = k / frame_rate``. A command answering frame k takes
 effect at ``t_k + delay`` (default 50 ms, the paper's acquisition-to-motor latency),
 so with 30 Hz frames a command is realised two frames after the image it answers.
-In lockstep the plant publishes frame k, waits for its answers, then advances physics
-to ``t_{k+1}``, applying each pending command at its own time on the way. In realtime
-the same schedule is kept on the wall clock, with commands stamped by arrival.
+
+Capturing frame k needs physics up to ``t_k``, hence every command that applies before
+``t_k``: the answers to frames up to :meth:`PlantCore.needed_before` ``(k)`` (k − 2 with
+the default delay). In lockstep the plant therefore renders and publishes frame k
+while the answers to frame k − 1 are still being computed: a pipeline two frames deep,
+as deterministic as waiting frame by frame, since every command still applies at its
+own time. In realtime the same schedule is kept on the wall clock, with commands
+stamped by arrival.
 
 The core returns schema messages and takes schema messages; the service adapter
 (:mod:`.service`) moves them over the bus.
@@ -15,6 +20,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -54,7 +60,7 @@ class PlantCore:
     def __init__(self, driver: Driver, settings: PlantSettings | None = None) -> None:
         self.driver = driver
         self.settings = settings or PlantSettings()
-        self.frame = 0
+        self.frame = 0  # the next frame to capture
         self._pending: list[tuple[float, int, JointCommand]] = []
         self._order = itertools.count()
         self.applied = 0
@@ -68,10 +74,15 @@ class PlantCore:
     def frame_time(self, k: int) -> float:
         return k * self.period
 
+    def needed_before(self, k: int) -> int:
+        """The last frame whose commands must be in before frame ``k`` is captured."""
+        return math.ceil(k - self.settings.delay_s * self.settings.frame_rate_hz - 1e-9) - 1
+
     def capture(self, wall: float) -> Capture:
-        """Expose frame ``self.frame`` at the driver's current time."""
-        t = self.driver.time
+        """Run to frame ``self.frame``'s time and expose it; the next capture is the next frame."""
         k = self.frame
+        self.run_to(self.frame_time(k))
+        t = self.driver.time
         readings = self.driver.read_joints()
         images = self.driver.grab()
         angles = {j: r.q for j, r in readings.items()}
@@ -83,24 +94,27 @@ class PlantCore:
                 t=t, frame=k, eye=eye, width=w, height=h, encoding="mono8", step=img.strides[0],
                 joints=angles, data=img.tobytes(),
             )
-        return Capture(
+        capture = Capture(
             clock=Clock(t=t, frame=k, clock=self.settings.clock, period=self.period, wall=wall),
             joints=JointState(t=t, frame=k, joints=readings),
             truth=self.driver.truth(k),
             frames=frames,
         )
+        self.frame = k + 1
+        return capture
 
     def submit(self, command: JointCommand, now: float | None = None) -> bool:
         """Schedule a command. Lockstep: at its frame's time + delay; realtime: at ``now`` + delay.
 
-        A lockstep command for another frame than the current one is stale: refused and
-        counted (returns False). The value is checked by the driver when applied.
+        A lockstep command for a frame not yet captured, or whose time to apply has
+        passed, is stale: refused and counted (returns False). The value is checked by
+        the driver when applied.
         """
         if self.settings.clock == "lockstep":
-            if command.frame != self.frame:
+            when = self.frame_time(command.frame) + self.settings.delay_s
+            if command.frame >= self.frame or when < self.driver.time:
                 self.stale += 1
                 return False
-            when = self.frame_time(command.frame) + self.settings.delay_s
         else:
             when = (self.driver.time if now is None else now) + self.settings.delay_s
         heapq.heappush(self._pending, (when, next(self._order), command))
@@ -124,11 +138,6 @@ class PlantCore:
             self.driver.advance_to(max(when, self.driver.time))
             self._apply(command)
         self.driver.advance_to(t)
-
-    def advance(self) -> None:
-        """Lockstep: run to the next frame's time and make it current."""
-        self.frame += 1
-        self.run_to(self.frame_time(self.frame))
 
     def next_due(self) -> float | None:
         """Time of the earliest pending command (realtime scheduling)."""

@@ -61,11 +61,12 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 
 class _Publishers:
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: Node, realtime: bool) -> None:
         self.clock = node.publisher(keys.CLOCK, Clock)
         self.joints = node.publisher(keys.JOINTS, JointState)
         self.truth = node.publisher(keys.TRUTH, GroundTruth)
-        self.cameras = {eye: node.publisher(keys.camera(eye), Frame) for eye in EYES}
+        # In realtime a late frame is worth less than the next one: frames may drop.
+        self.cameras = {eye: node.publisher(keys.camera(eye), Frame, droppable=realtime) for eye in EYES}
 
     def publish(self, capture: Capture) -> None:
         self.clock.put(capture.clock)
@@ -97,16 +98,18 @@ def _last_frame(args: argparse.Namespace, core: PlantCore) -> int | None:
 
 
 def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
-    pubs = _Publishers(node)
+    pubs = _Publishers(node, realtime=core.settings.clock == "realtime")
     barrier = Barrier(node)
     late = [0]
 
     def on_command(cmd: JointCommand) -> None:
         if core.settings.clock == "lockstep":
-            if core.submit(cmd):
-                barrier.answer(cmd.joint, cmd.frame)
-            else:
-                raise ValueError(f"stale command for frame {cmd.frame} (current {core.frame})")
+            if cmd.frame not in barrier.answered:  # closed (timed out) or never published
+                core.stale += 1
+                raise ValueError(f"stale command for frame {cmd.frame} (next frame {core.frame})")
+            if not core.submit(cmd):  # counted as stale by the core
+                raise ValueError(f"command for frame {cmd.frame} comes after its time")
+            barrier.answer(cmd.joint, cmd.frame)
         else:
             core.submit(cmd, now=core.driver.time)
 
@@ -142,12 +145,14 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
 
 def _lockstep(node: Node, core: PlantCore, pubs: _Publishers, barrier: Barrier, last: int | None) -> None:
     while not node.stopping and (last is None or core.frame < last):
-        barrier.begin(core.frame)
-        pubs.publish(core.capture(time.time()))
-        barrier.wait(core.settings.answer_timeout_s)
+        k = core.frame
+        barrier.wait(core.needed_before(k), core.settings.answer_timeout_s)
         if node.stopping:
             break
-        core.advance()
+        barrier.open(k)
+        pubs.publish(core.capture(time.time()))
+    # Let the last frames be answered, so that every published frame has its commands.
+    barrier.wait(core.frame - 1, core.settings.answer_timeout_s)
 
 
 def _realtime(node: Node, core: PlantCore, pubs: _Publishers, last: int | None) -> int:
@@ -168,7 +173,5 @@ def _realtime(node: Node, core: PlantCore, pubs: _Publishers, last: int | None) 
         now = time.monotonic()
         if now - due > core.period / 2:
             late += 1
-        core.run_to(core.frame_time(core.frame))
         pubs.publish(core.capture(time.time()))
-        core.frame += 1
     return late

@@ -39,10 +39,10 @@ def run_core(frames: int, seed: int = 3) -> tuple[str, list[dict[str, float]]]:
             for eye in EYES:
                 digest.update(cap.frames[eye].data)
             trajectory.append({j: r.q for j, r in cap.joints.joints.items()})
+            k = cap.clock.frame
             for j in JOINTS:
-                core.submit(JointCommand(t=cap.clock.t, frame=core.frame, joint=j, kind="position",
-                                         value=scripted(core.frame, j)))
-            core.advance()
+                assert core.submit(JointCommand(t=cap.clock.t, frame=k, joint=j, kind="position",
+                                                value=scripted(k, j)))
     finally:
         driver.close()
     return digest.hexdigest(), trajectory
@@ -61,9 +61,10 @@ def test_command_takes_effect_after_the_delay():
     try:
         core.capture(0.0)
         assert core.submit(JointCommand(t=0.0, frame=0, joint="vergence_right", kind="position", value=0.1))
-        core.advance()  # t = 33 ms: the command (due at 50 ms) has not acted yet
+        assert core.needed_before(1) == -1 and core.needed_before(2) == 0
+        core.capture(0.0)  # t = 33 ms: the command (due at 50 ms) has not acted yet
         assert abs(driver.read_joints()["vergence_right"].q) < 1e-6
-        core.advance()  # t = 67 ms: applied at 50 ms, reached by this frame (within 600 deg/s)
+        core.capture(0.0)  # t = 67 ms: applied at 50 ms, reached by this frame (within 600 deg/s)
         assert driver.read_joints()["vergence_right"].q == pytest.approx(0.1, abs=2e-3)
     finally:
         driver.close()
@@ -77,8 +78,11 @@ def test_stale_and_refused_commands_are_counted():
         assert not core.submit(JointCommand(t=0.0, frame=5, joint="pan", kind="position", value=0.1))
         assert core.stale == 1
         core.submit(JointCommand(t=0.0, frame=0, joint="tilt", kind="position", value=10.0))
-        core.advance()
-        core.advance()
+        core.capture(0.0)
+        core.capture(0.0)
+        core.capture(0.0)
+        late = JointCommand(t=0.0, frame=0, joint="pan", kind="position", value=0.1)
+        assert not core.submit(late) and core.stale == 2  # its time (50 ms) has passed
         limit = driver.limits()["tilt"].upper
         assert driver.read_joints()["tilt"].q <= limit + 1e-6  # clipped, never beyond the range
     finally:

@@ -1,0 +1,165 @@
+"""``escher record / play / info / export``: recordings from the command line.
+
+:func:`register` adds the four sub-commands to the ``escher`` parser; each handler
+returns an exit code and raises :class:`escher.errors.EscherError` with one line for
+bad input (the caller prints it and exits 2). ``python -m escher.services.recorder``
+runs the same commands without the top-level ``escher`` entry point.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from escher.errors import EscherError
+
+
+def _rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive rate, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive rate, got {text!r}")
+    return value
+
+
+def _bus_flags(p: argparse.ArgumentParser, *, node: bool) -> None:
+    """The service flags (head, log level, bus) for a node; only the bus ones otherwise."""
+    if node:
+        from escher.service import add_common_arguments
+
+        add_common_arguments(p)
+        return
+    group = p.add_argument_group("bus")
+    group.add_argument("--connect", action="append", metavar="ENDPOINT",
+                       help="Zenoh endpoint, repeatable (env ESCHER_CONNECT; default tcp/127.0.0.1:7447)")
+    group.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (env ESCHER_ZENOH_CONFIG)")
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from escher.schemas import keys
+
+    from escher.bus import ZenohBus
+    from escher.node import Node, install_signal_handlers
+    from escher.service import settings_from_args, setup_logging
+
+    from . import service
+
+    setup_logging(args.log_level)
+    args.keys = args.keyexprs or None
+    service.settings_from_args(args)  # refuse bad flags before opening a session
+    try:
+        keys.check_name(args.head, "head")
+        keys.check_name(args.name, "service name")
+    except ValueError as exc:
+        raise EscherError(str(exc)) from exc
+    bus = ZenohBus.open(settings_from_args(args))
+    node = Node(args.name, args.head, bus)
+    install_signal_handlers(node)
+    try:
+        return service.run(node, args)
+    finally:
+        node.close()
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    from escher.bus import ZenohBus
+    from escher.service import settings_from_args
+
+    from .play import PlaySettings, play
+    from .read import check_magic
+
+    paths = [Path(p) for p in args.files]
+    for path in paths:
+        check_magic(path)
+    settings = PlaySettings(rate=args.rate, loop=args.loop, fast=args.as_fast_as_possible,
+                            keys=tuple(args.keys) if args.keys else None, head=args.remap_head)
+    bus = ZenohBus.open(settings_from_args(args))
+    try:
+        result = play(paths, lambda key, payload: bus.put(key, payload), settings)
+    finally:
+        bus.close()
+    print(f"played {result.published} messages from {len(paths)} file(s)"
+          + (f", {result.loops} loops" if args.loop else ""))
+    for report in result.reports:
+        for problem in report.problems:
+            print(f"escher play: {report.path}: {problem}", file=sys.stderr)
+        if not report.complete:
+            print(f"escher play: {report.summary()}; replayed what came before", file=sys.stderr)
+    return 0 if result.clean else 1
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from .info import format_info, info
+
+    for i, name in enumerate(args.files):
+        if i:
+            print()
+        print(format_info(info(Path(name))))
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from .info import export_csv
+    from .read import check_magic
+
+    path = Path(args.file)
+    check_magic(path)
+    if args.output in (None, "-"):
+        n = export_csv(path, args.key, sys.stdout)
+    else:
+        out_path = Path(args.output)
+        with out_path.open("w", newline="") as out:
+            n = export_csv(path, args.key, out)
+        print(f"wrote {n} rows to {out_path}", file=sys.stderr)
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add ``record``, ``play``, ``info`` and ``export`` to an argparse sub-parser set."""
+    from . import service
+
+    p = subparsers.add_parser("record", help="record bus traffic to MCAP (like ros2 bag record)")
+    p.add_argument("keyexprs", nargs="*", metavar="KEY_EXPR",
+                   help="absolute key expressions to record (default escher/**)")
+    service.add_arguments(p, keys_flag=False)
+    p.set_defaults(func=cmd_record, name="record")
+    _bus_flags(p, node=True)
+
+    p = subparsers.add_parser("play", help="republish a recording with its timing (like ros2 bag play)")
+    p.add_argument("files", nargs="+", metavar="FILE", help="MCAP file(s), played in order")
+    p.add_argument("--rate", type=_rate, default=1.0, help="time scale: 2 plays twice as fast (default 1)")
+    p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    p.add_argument("--keys", nargs="+", metavar="KEYEXPR", help="only keys matching these expressions")
+    p.add_argument("--as-fast-as-possible", action="store_true", help="ignore recorded timing")
+    p.add_argument("--remap-head", metavar="HEAD", help="publish under escher/HEAD/ instead of the recorded head")
+    p.set_defaults(func=cmd_play)
+    _bus_flags(p, node=False)
+
+    p = subparsers.add_parser("info", help="duration, channels, counts, rates and schemas of recordings")
+    p.add_argument("files", nargs="+", metavar="FILE")
+    p.set_defaults(func=cmd_info)
+
+    p = subparsers.add_parser("export", help="one key's messages as CSV (flattened fields)")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--key", required=True, metavar="KEY", help="key (or key expression) to export")
+    p.add_argument("--csv", action="store_true", required=True, help="CSV output (the only format)")
+    p.add_argument("-o", "--output", metavar="OUT", help="output file (default stdout)")
+    p.set_defaults(func=cmd_export)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one of the sub-commands (``python -m escher.services.recorder COMMAND ...``)."""
+    parser = argparse.ArgumentParser(prog="escher", description="escher recordings")
+    register(parser.add_subparsers(dest="command", metavar="COMMAND", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except EscherError as exc:
+        print(f"escher {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

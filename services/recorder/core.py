@@ -1,0 +1,204 @@
+"""The recorder's pure core: payloads in, MCAP files out (no Zenoh here).
+
+Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
+
+* **Time.** A message's ``log_time`` and ``publish_time`` are ``epoch_ns + t``, with
+  ``t`` its own stamp (simulated time in a lockstep run, capture time on a real head),
+  not the time it happened to arrive: a lockstep run at 16x real time replays and
+  scores as the 30 Hz run it simulates, and a message's place in the file does not
+  depend on network jitter. ``epoch_ns`` is fixed per recording: the wall clock at the
+  first message minus that message's ``t`` (so times look like dates in Foxglove), or
+  a value given with ``--epoch`` (deterministic files). A message without ``t``
+  (a ``ConfigReply``, say) is stamped with the latest ``t`` seen, so the file stays in
+  simulated time. Wall time is not lost: every ``Clock`` carries ``wall``.
+* **A clock that jumps back** by more than :data:`RESET_S` (the plant restarted)
+  starts a new file with a new epoch, so no file's times go backwards.
+* **Unknown or invalid payloads are dropped and counted per key**, as every escher
+  subscriber drops them: a channel needs a schema to be read, and replaying a payload
+  no service accepted reproduces nothing. The counts go into the file's close metadata
+  and the recorder's config reply.
+* **Losses upstream are counted.** Zenoh drops samples under congestion before they
+  reach the recorder (nothing in lockstep waits for it); a ``frame`` index that jumps
+  by more than one on a key counts the frames missing there (``gaps``), logged and
+  written to the close metadata, so an incomplete recording says so.
+* **Images may be decimated** (``image_every = N`` keeps frame indices divisible by N
+  on Frame keys): raw 480x480 images are about 100 KB each after compression, and a
+  short sample must stay small. Everything else is always kept in full.
+* **Rotation** by size (bytes on disk, checked after each message, so a file may
+  exceed the limit by up to one chunk) or by recorded duration (simulated seconds).
+  With rotation on, files are ``<stem>_000.mcap``, ``<stem>_001.mcap`` …; without, the
+  output is exactly the name given. An existing file is never overwritten.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from escher.schemas.codec import decode_any
+from escher.schemas.messages import BY_SCHEMA, Frame
+
+from escher.errors import ConfigError, DecodeError
+
+from .mcapio import FORMAT, McapFile, entries_for, to_ns
+
+RESET_S = 1.0
+DEFAULT_CHUNK = 1024 * 1024
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """Where and how to write; validated once at the boundary."""
+
+    output: Path
+    keys: tuple[str, ...] = ("escher/**",)
+    max_bytes: int | None = None
+    max_seconds: float | None = None
+    chunk_size: int = DEFAULT_CHUNK
+    epoch_ns: int | None = None
+    image_every: int = 1
+
+    def __post_init__(self) -> None:
+        if self.image_every < 1:
+            raise ConfigError(f"image_every must be at least 1, got {self.image_every}")
+        if self.max_bytes is not None and self.max_bytes <= 0:
+            raise ConfigError(f"max_bytes must be positive, got {self.max_bytes}")
+        if self.max_seconds is not None and not self.max_seconds > 0:
+            raise ConfigError(f"max_seconds must be positive, got {self.max_seconds}")
+        if self.chunk_size <= 0:
+            raise ConfigError(f"chunk_size must be positive, got {self.chunk_size}")
+        if self.output.suffix != ".mcap":
+            raise ConfigError(f"output {self.output} must end in .mcap")
+
+    @property
+    def rotating(self) -> bool:
+        return self.max_bytes is not None or self.max_seconds is not None
+
+    def path(self, index: int) -> Path:
+        """The name of the ``index``-th file of this recording."""
+        if not self.rotating:
+            return self.output
+        return self.output.with_name(f"{self.output.stem}_{index:03d}{self.output.suffix}")
+
+
+@dataclass
+class Recorder:
+    """Writes every valid escher payload it is given; rotates; closes cleanly."""
+
+    settings: RecorderSettings
+    dropped: Counter[str] = field(default_factory=Counter)
+    recorded: Counter[str] = field(default_factory=Counter)
+    gaps: Counter[str] = field(default_factory=Counter)
+    skipped: Counter[str] = field(default_factory=Counter)  # images left out by image_every
+    closed_files: list[Path] = field(default_factory=list)
+    last_drop: str = ""
+    last_gap: str = ""
+    _file: McapFile | None = None
+    _index: int = 0
+    _epoch_ns: int | None = None
+    _latest_t_ns: int = 0
+    _max_t_ns: int | None = None
+    _last_frame: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.settings.rotating and self.settings.output.exists():
+            raise ConfigError(f"{self.settings.output} exists; give another name (never overwritten)")
+
+    @property
+    def messages(self) -> int:
+        return sum(self.recorded.values())
+
+    @property
+    def current(self) -> Path | None:
+        return self._file.path if self._file is not None else None
+
+    @property
+    def files(self) -> list[Path]:
+        return self.closed_files + ([self._file.path] if self._file is not None else [])
+
+    def add(self, key: str, payload: bytes, wall_ns: int | None = None) -> bool:
+        """Record one payload received on ``key``; False (and counted) if it was dropped."""
+        try:
+            message = decode_any(payload)
+        except DecodeError as exc:
+            self.dropped[key] += 1
+            self.last_drop = f"{key}: {exc}"
+            return False
+        index = getattr(message, "frame", None)
+        if isinstance(index, int):
+            last = self._last_frame.get(key)
+            if last is not None and index > last + 1:
+                self.gaps[key] += index - last - 1
+                self.last_gap = f"{key}: frames {last + 1}..{index - 1} never arrived"
+            self._last_frame[key] = index
+            if isinstance(message, Frame) and index % self.settings.image_every:
+                self.skipped[key] += 1
+                return True
+        wall_ns = time.time_ns() if wall_ns is None else wall_ns
+        t = getattr(message, "t", None)
+        t_ns = to_ns(t) if isinstance(t, float) else None
+        if t_ns is not None and self._max_t_ns is not None and t_ns + to_ns(RESET_S) < self._max_t_ns:
+            self._close_file()  # the clock went back: a new run, a new file and epoch
+            self._epoch_ns = None
+            self._max_t_ns = None
+        if self._epoch_ns is None:
+            self._epoch_ns = self.settings.epoch_ns if self.settings.epoch_ns is not None \
+                else wall_ns - (t_ns or 0)
+        if t_ns is not None:
+            self._latest_t_ns = t_ns
+            self._max_t_ns = t_ns if self._max_t_ns is None else max(self._max_t_ns, t_ns)
+        log_ns = self._epoch_ns + (t_ns if t_ns is not None else self._latest_t_ns)
+        self._rotate_for_duration(log_ns)
+        out = self._open()
+        out.write(entries_for(key, message, payload, log_ns), log_ns)
+        self.recorded[key] += 1
+        if self.settings.max_bytes is not None and out.bytes_written >= self.settings.max_bytes:
+            self._close_file()
+        return True
+
+    def _rotate_for_duration(self, log_ns: int) -> None:
+        limit = self.settings.max_seconds
+        if limit is None or self._file is None or self._file.first_ns is None:
+            return
+        if log_ns - self._file.first_ns >= to_ns(limit):
+            self._close_file()
+
+    def _open(self) -> McapFile:
+        if self._file is None:
+            path = self.settings.path(self._index)
+            if path.exists():
+                raise ConfigError(f"{path} exists; give another output name (never overwritten)")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            metadata = {
+                "format": FORMAT,
+                "time": "log_time = publish_time = epoch_ns + t (the message's own stamp, ns)",
+                "epoch_ns": str(self._epoch_ns),
+                "file_index": str(self._index),
+                "keys": " ".join(self.settings.keys),
+                "image_every": str(self.settings.image_every),
+                "schemas": json.dumps({name: cls.VERSION for name, cls in sorted(BY_SCHEMA.items())}),
+            }
+            self._file = McapFile(path, chunk_size=self.settings.chunk_size, metadata=metadata)
+            self._index += 1
+        return self._file
+
+    def flush(self) -> None:
+        """Write the open chunk now (a crash then loses nothing recorded so far)."""
+        if self._file is not None and self._file.messages:
+            self._file.flush()
+
+    def _close_file(self) -> None:
+        if self._file is None:
+            return
+        out, self._file = self._file, None
+        out.close({"messages": str(out.messages), "dropped": json.dumps(dict(self.dropped)),
+                   "gaps": json.dumps(dict(self.gaps))})
+        self.closed_files.append(out.path)
+
+    def close(self) -> list[Path]:
+        """Finish the open file (index and summary); the list of every file written."""
+        self._close_file()
+        return list(self.closed_files)

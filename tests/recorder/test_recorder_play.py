@@ -1,0 +1,112 @@
+"""Replay: recorded timing kept (rate 1 within a few percent over a second, rate 10),
+filters, head remapping, looping, and damaged files played as far as they read."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from escher.schemas import codec
+from escher.schemas.messages import Clock
+from escher.services.recorder.play import PlaySettings, play
+from escher.services.recorder.read import NotMcap
+from recorder_samples import HEAD, frame, record, samples
+
+from escher.bus import MemoryBus
+from escher.errors import EscherError
+
+PERIOD = 0.01
+
+
+def clock_file(path: Path, n: int = 101) -> list[bytes]:
+    clocks = [Clock(t=PERIOD * i, frame=i, clock="lockstep", period=PERIOD, wall=0.0) for i in range(n)]
+    record(path, [(f"escher/{HEAD}/clock", c) for c in clocks])
+    return [codec.encode(c) for c in clocks]
+
+
+def timed_play(path: Path, settings: PlaySettings) -> tuple[list[float], list[tuple[str, bytes]]]:
+    bus = MemoryBus()
+    listener = bus.attach()
+    stamps: list[float] = []
+    heard: list[tuple[str, bytes]] = []
+
+    def on(key: str, payload: bytes) -> None:
+        stamps.append(time.monotonic())
+        heard.append((key, payload))
+
+    listener.subscribe("escher/**", on)
+    play([path], lambda k, p: bus.put(k, p), settings)
+    return stamps, heard
+
+
+@pytest.mark.parametrize("rate", [1.0, 10.0])
+def test_play_keeps_the_recorded_timing_scaled_by_rate(tmp_path: Path, rate: float):
+    path = tmp_path / "c.mcap"
+    payloads = clock_file(path)
+    stamps, heard = timed_play(path, PlaySettings(rate=rate))
+    assert [p for _, p in heard] == payloads
+    expected = (len(payloads) - 1) * PERIOD / rate
+    assert stamps[-1] - stamps[0] == pytest.approx(expected, rel=0.03, abs=0.002)
+    # a fixed schedule: the middle message is on time too, not just the total
+    assert stamps[50] - stamps[0] == pytest.approx(50 * PERIOD / rate, rel=0.05, abs=0.002)
+
+
+def test_as_fast_as_possible_ignores_timing(tmp_path: Path):
+    path = tmp_path / "c.mcap"
+    clock_file(path)
+    stamps, heard = timed_play(path, PlaySettings(fast=True))
+    assert len(heard) == 101 and stamps[-1] - stamps[0] < 0.5
+
+
+def test_keys_filter_and_head_remapping(tmp_path: Path):
+    path = tmp_path / "all.mcap"
+    items = samples()
+    record(path, items)
+    _, heard = timed_play(path, PlaySettings(fast=True, keys=("escher/*/plant/**",), head="other"))
+    expected = [(k.replace(f"escher/{HEAD}/", "escher/other/"), codec.encode(m))
+                for k, m in items if "/plant/" in k]
+    assert heard == expected
+    assert any(codec.schema_of(p) == "escher.Frame" for _, p in heard)
+
+
+def test_loop_plays_again_until_stopped(tmp_path: Path):
+    path = tmp_path / "c.mcap"
+    clock_file(path, n=5)
+    stop = threading.Event()
+    seen: list[str] = []
+
+    def publish(key: str, payload: bytes) -> None:
+        seen.append(key)
+        if len(seen) == 12:
+            stop.set()
+
+    result = play([path], publish, PlaySettings(loop=True, fast=True), stop=stop)
+    assert len(seen) == 12 and result.loops == 3
+
+
+def test_play_of_a_truncated_file_plays_the_readable_part_and_reports(tmp_path: Path):
+    path = tmp_path / "f.mcap"
+    frames = [frame("right", 0.01 * i, i) for i in range(40)]
+    record(path, [(f"escher/{HEAD}/plant/camera/right", f) for f in frames], chunk_size=4_000)
+    cut = tmp_path / "cut.mcap"
+    data = path.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    out: list[bytes] = []
+    result = play([cut], lambda k, p: out.append(p), PlaySettings(fast=True))
+    assert 0 < len(out) < 40 and out == [codec.encode(f) for f in frames[: len(out)]]
+    assert not result.clean
+    assert result.reports[0].stopped.startswith("stopped at byte")
+
+
+def test_play_refuses_a_non_mcap_file_before_publishing(tmp_path: Path):
+    good, bad = tmp_path / "g.mcap", tmp_path / "b.mcap"
+    clock_file(good, n=3)
+    bad.write_text("nope")
+    out: list[str] = []
+    with pytest.raises(NotMcap):
+        play([good, bad], lambda k, p: out.append(k))
+    assert out == []
+    with pytest.raises(EscherError, match="rate must be positive"):
+        PlaySettings(rate=0)

@@ -1,0 +1,191 @@
+"""The recorder as a service: its real run() over the in-memory bus, a SIGKILLed
+recorder process over Zenoh (every closed file complete, the open one readable by the
+official reader up to its last full chunk), record and play through the CLI, and the
+real plant recorded bit-exact."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from escher.schemas import codec
+from escher.services.recorder import service
+from escher.services.recorder.read import Report, read_messages
+from escher_support import escher_command, wait_for_token
+from mcap.exceptions import EndOfFile
+from mcap.reader import NonSeekingReader, make_reader
+from recorder_samples import HEAD, frame, samples
+
+from escher.bus import MemoryBus
+from escher.node import Node, query_config
+
+
+def recorder_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "escher.services.recorder", *args]
+
+
+def service_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    service.add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def wait_recorded(bus, head: str, name: str, n: int, timeout: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if query_config(bus, head, name).params["messages"] >= n:
+            return
+        time.sleep(0.05)  # polling a counter that is still rising
+    pytest.fail(f"the recorder did not record {n} messages within {timeout} s")
+
+
+def test_the_service_records_over_the_memory_bus(tmp_path: Path):
+    net = MemoryBus()
+    node = Node("recorder", HEAD, net.attach())
+    path = tmp_path / "m.mcap"
+    items = samples()
+    args = service_args("-o", str(path), "--keys", f"escher/{HEAD}/**", "--count", str(len(items)))
+    result: dict[str, int] = {}
+    thread = threading.Thread(target=lambda: result.setdefault("code", service.run(node, args)))
+    thread.start()
+    publisher = net.attach()
+    assert wait_for_token(publisher, f"escher/{HEAD}/alive/recorder", timeout=10)
+    publisher.put(f"escher/{HEAD}/junk", b"\x00garbage")
+    publisher.put("escher/otherhead/clock", codec.encode(items[0][1]))  # outside --keys
+    for key, message in items:
+        publisher.put(key, codec.encode(message))
+    thread.join(20)
+    node.close()
+    assert result == {"code": 0}
+    assert node.stats.dropped == {f"escher/{HEAD}/junk": 1}
+    report = Report(path)
+    assert [(r.key, r.payload) for r in read_messages(path, report)] == \
+        [(k, codec.encode(m)) for k, m in items]
+    assert report.complete
+
+
+def test_sigkill_loses_at_most_the_open_chunk(router, tmp_path: Path):
+    name = "rec-kill"
+    out = tmp_path / "k.mcap"
+    proc = subprocess.Popen(
+        recorder_command("record", "-o", str(out), "--chunk-size", "4000", "--max-bytes", "30000",
+                         "--flush-interval", "0", "--name", name, f"escher/{router.head}/**"),
+        env=router.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    bus = router.client()
+    try:
+        assert wait_for_token(bus, f"escher/{router.head}/alive/{name}")
+        key = f"escher/{router.head}/plant/camera/left"
+        sent = [codec.encode(frame("left", 0.05 * i, i)) for i in range(60)]
+        for payload in sent:
+            bus.put(key, payload)
+        wait_recorded(bus, router.head, name, len(sent))
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    files = sorted(tmp_path.glob("k_*.mcap"))
+    assert len(files) >= 3
+    recovered: list[bytes] = []
+    for path in files[:-1]:  # closed files: complete, with index and summary
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            assert reader.get_summary() is not None
+            assert len(list(reader.iter_messages())) > 0
+        recovered += [r.payload for r in read_messages(path, Report(path))]
+    # The open file has no summary: the seeking reader cannot use it, the official
+    # stream reader reads it up to its last full chunk and then meets the end of file.
+    last = files[-1]
+    with last.open("rb") as f:
+        official = []
+        with pytest.raises(EndOfFile):
+            for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                official.append(message)
+    report = Report(last)
+    tail = [r.payload for r in read_messages(last, report)]
+    assert len(official) // 2 == len(tail), "our reader and the official one agree"  # image + header
+    recovered += tail
+    assert not report.complete and "without a footer" in report.stopped
+    assert recovered == sent[: len(recovered)], "what survives is an exact prefix"
+    assert len(sent) - len(recovered) <= 2, f"lost {len(sent) - len(recovered)} frames, more than one chunk"
+
+
+def test_record_and_play_through_the_cli(router, tmp_path: Path):
+    head = router.head
+    out = tmp_path / "cli.mcap"
+    rec = subprocess.Popen(recorder_command("record", "-o", str(out), "--name", "rec-cli", f"escher/{head}/**"),
+                           env=router.env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           start_new_session=True, text=True)
+    items = [(k.replace(f"escher/{HEAD}/", f"escher/{head}/"), codec.encode(m)) for k, m in samples()]
+    bus = router.client()
+    heard: list[tuple[str, bytes]] = []
+    try:
+        assert wait_for_token(bus, f"escher/{head}/alive/rec-cli")
+        for key, payload in items:
+            bus.put(key, payload)
+        wait_recorded(bus, head, "rec-cli", len(items))
+        os.killpg(rec.pid, signal.SIGTERM)
+        assert rec.wait(10) == 0, rec.stderr.read()
+        handle = bus.subscribe(f"escher/{head}/**", lambda k, p: heard.append((k, p)))
+        played = subprocess.run(recorder_command("play", str(out), "--rate", "10"), env=router.env(),
+                                capture_output=True, text=True, timeout=30, check=False)
+        assert played.returncode == 0, played.stderr
+        assert f"played {len(items)} messages" in played.stdout
+        deadline = time.monotonic() + 5
+        while len(heard) < len(items) and time.monotonic() < deadline:
+            time.sleep(0.02)  # the last samples may still be in flight
+        handle.undeclare()
+    finally:
+        bus.close()
+        if rec.poll() is None:
+            os.killpg(rec.pid, signal.SIGKILL)
+            rec.wait()
+    assert heard == items
+    info = subprocess.run(recorder_command("info", str(out)), capture_output=True, text=True, timeout=30, check=False)
+    assert info.returncode == 0 and "status:    complete" in info.stdout
+
+
+def test_the_real_plant_is_recorded_bit_exact(router, tmp_path: Path):
+    head = router.head
+    out = tmp_path / "plant.mcap"
+    rec = subprocess.Popen(recorder_command("record", "-o", str(out), "--name", "rec-plant", f"escher/{head}/**"),
+                           env=router.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           start_new_session=True)
+    bus = router.client()
+    heard: dict[tuple[str, int], bytes] = {}
+
+    def on_frame(key: str, payload: bytes) -> None:
+        heard[(key, codec.decode_any(payload).frame)] = payload
+
+    try:
+        assert wait_for_token(bus, f"escher/{head}/alive/rec-plant")
+        handle = bus.subscribe(f"escher/{head}/plant/camera/*", on_frame)
+        plant = subprocess.run(escher_command("run", "plant", "--frames", "6", "--stimulus", "fixed_light"),
+                               env=router.env(), capture_output=True, text=True, timeout=60, check=False)
+        assert plant.returncode == 0, plant.stderr[-2000:]
+        wait_recorded(bus, head, "rec-plant", 6 * 5)
+        handle.undeclare()
+        os.killpg(rec.pid, signal.SIGTERM)
+        assert rec.wait(10) == 0
+    finally:
+        bus.close()
+        if rec.poll() is None:
+            os.killpg(rec.pid, signal.SIGKILL)
+            rec.wait()
+    frames = [r for r in read_messages(out, Report(out)) if r.schema == "escher.Frame"]
+    assert len(frames) == 12
+    for r in frames:
+        message = codec.decode_any(r.payload)
+        assert (message.width, message.height, message.encoding) == (480, 480, "mono8")
+        if (r.key, message.frame) in heard:
+            assert heard[(r.key, message.frame)] == r.payload
+    assert len(heard) >= 6
