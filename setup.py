@@ -1,13 +1,19 @@
 """Map the top-level folders into the ``escher`` namespace.
 
-``services/`` installs as ``escher.services`` and ``schemas/`` as ``escher.schemas``,
+``services/`` installs as ``escher.services``, ``schemas/`` as ``escher.schemas`` and
+``benchmarks/`` as ``escher.benchmarks``,
 so the installed import names never squat on generic top-level names. Everything
 else about the project lives in pyproject.toml.
 """
 
 from setuptools import find_packages, setup
 
-FOLDERS = {"escher": "escher", "escher.services": "services", "escher.schemas": "schemas"}
+FOLDERS = {
+    "escher": "escher",
+    "escher.services": "services",
+    "escher.schemas": "schemas",
+    "escher.benchmarks": "benchmarks",
+}
 
 
 def packages_under(package: str, folder: str) -> list[str]:

@@ -1,0 +1,1 @@
+"""escher's benchmarks (``escher bench``): loop speed, latency, per-stage cost, scale."""
