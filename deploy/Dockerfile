@@ -1,11 +1,11 @@
 # One generic image for every escher service: the stack file picks the command.
 #
 #   docker build -f deploy/Dockerfile -t escher:latest .
-#   docker compose -f deploy/demo.yaml up --exit-code-from demo
+#   docker compose -f deploy/demo.yaml up --exit-code-from demo-plant
 #
 # The stack files use loopback Zenoh endpoints (tcp/127.0.0.1:PORT), which `escher up`
-# means literally; under Docker each service therefore needs `network_mode: host`
-# (escher ignores that key), so the router's port is the same loopback port for all.
+# means literally; under Docker each service therefore runs with `network_mode: host`
+# (set in the stack files; escher ignores that key).
 FROM python:3.11-slim
 
 ENV PYTHONUNBUFFERED=1 \

@@ -13,6 +13,7 @@ x-escher:
 x-service: &service
   image: escher:latest
   build: { context: .., dockerfile: deploy/Dockerfile }
+  network_mode: host
   environment:
     ESCHER_CONNECT: tcp/127.0.0.1:${ESCHER_PORT:-7447}
     ESCHER_HEAD: ${ESCHER_HEAD:-demo}
@@ -24,6 +25,7 @@ services:
   router:
     image: escher:latest
     build: { context: .., dockerfile: deploy/Dockerfile }
+    network_mode: host
     command: escher router --listen tcp/127.0.0.1:${ESCHER_PORT:-7447} --head ${ESCHER_HEAD:-demo}
     healthcheck:
       test: ["CMD", "escher", "health", "escher/${ESCHER_HEAD:-demo}/alive/router",

@@ -123,6 +123,7 @@ class FelController:
         self._history: deque[tuple[int, tuple | None]] = deque(maxlen=32)
         self._sent: deque[float] = deque([0.0, 0.0], maxlen=2)  # efference copy, newest first
         self._playback: _Playback | None = None
+        self._schedule: list[tuple[int, str]] = []
         self.dominance = 0.0
         self.frames = 0
 
@@ -137,6 +138,13 @@ class FelController:
         self.mode = self._check_mode(mode)
         if mode != "playback":
             self._playback = None
+
+    def schedule(self, changes: list[tuple[int, str]]) -> None:
+        """Switch to ``mode`` when frame ``frame`` comes (deterministic in lockstep, unlike a
+        query sent at some wall time): e.g. hold pan until the vergences have learned."""
+        for _, mode in changes:
+            self._check_mode(mode)
+        self._schedule = sorted(changes)
 
     def update_params(self, updates: dict[str, object]) -> None:
         """Change settable parameters (validated together; nothing changes on error)."""
@@ -193,6 +201,8 @@ class FelController:
     def step(self, x: JointInput) -> Step:
         """Answer frame ``x.frame``; learn from it if adaptive and the target is seen."""
         self.frames += 1
+        while self._schedule and x.frame >= self._schedule[0][0]:
+            self.set_mode(self._schedule.pop(0)[1])
         if self.mode == "playback":
             played = self._playback_step(x)
             if played is not None:

@@ -34,10 +34,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--learning-rate", type=float, help="default 0.02")
     parser.add_argument("--hidden", type=int, help="hidden units (default 12)")
     parser.add_argument("--delay-frames", type=int, help="loop delay in frames (default 2)")
+    parser.add_argument("--schedule", type=_schedule, default=[], metavar="MODE@FRAME[,...]",
+                        help="mode changes at given frames, e.g. adaptive@600 (freeze, then release)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", metavar="FILE",
                         help="weights file (default .escher/checkpoints/<head>/fel-<joint>.npz; 'none' disables)")
     parser.add_argument("--checkpoint-every", type=float, default=5.0, help="wall seconds between checkpoints")
+
+
+def _schedule(text: str) -> list[tuple[int, str]]:
+    changes = []
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        mode, sep, frame = item.partition("@")
+        if not sep or mode not in MODES or not frame.isdigit():
+            raise argparse.ArgumentTypeError(
+                f"expected MODE@FRAME with MODE one of {list(MODES)}, got {item!r}")
+        changes.append((int(frame), mode))
+    return changes
 
 
 def service_name(args: argparse.Namespace) -> str:
@@ -67,6 +80,7 @@ def run(node: Node, args: argparse.Namespace) -> int:
     if path is not None and path.is_file():
         controller.restore(path)
         node.log.info("restored %s (%d updates, mode %s)", path, controller.net.updates, controller.mode)
+    controller.schedule(args.schedule)
     gather = FrameGather(args.joint)
     command = node.publisher(keys.command(args.joint), JointCommand)
     diagnostics = node.publisher(keys.diagnostics(args.joint), FelDiagnostics)

@@ -158,3 +158,13 @@ def test_prototype_playback_then_resume():
     assert c.mode == "adaptive"
     with pytest.raises(ValueError, match="prototype for"):
         c.play(Prototype(t=0, frame=0, joint="tilt", class_id=1, values=[0.0]))
+
+
+def test_schedule_switches_mode_at_a_frame():
+    c = FelController(FelParams(joint="pan"), mode="held")
+    c.schedule([(3, "adaptive")])
+    kinds = [c.step(inp(k)).kind for k in range(5)]
+    assert kinds == ["hold", "hold", "hold", "position", "position"]
+    assert c.mode == "adaptive"
+    with pytest.raises(ValueError):
+        c.schedule([(1, "sideways")])
