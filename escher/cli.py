@@ -196,6 +196,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_recordings(sub)
 
+    from escher.services.experiment.cli import register as register_experiments
+
+    register_experiments(sub)
+
     p = sub.add_parser("demo", help="run the demo stack: it starts, exchanges messages, stops by itself")
     p.add_argument("--stack", help="stack file (default deploy/demo.yaml)")
     p.set_defaults(func=cmd_demo)

@@ -1,0 +1,167 @@
+"""``escher reproduce`` and ``escher analyze``: the paper's gaze experiments, end to end.
+
+``reproduce`` runs every run of :func:`.plan.plan` for each seed through the real
+stack (one launcher-started set of processes per run), then scores the recordings and
+writes ``report.md``, ``metrics.json`` and the figures. ``analyze`` recomputes the same
+from a report folder's recordings alone, or summarises one recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import socket
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+from escher.errors import EscherError
+
+from . import report, score
+from .plan import Run, plan
+from .stack import execute
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _progress(i: int, n: int, text: str, started: float) -> None:
+    width = 24
+    done = int(width * i / n)
+    elapsed = time.monotonic() - started
+    eta = "" if i == 0 else f", about {elapsed / i * (n - i):.0f} s left"
+    line = f"[{'#' * done}{'.' * (width - done)}] {i}/{n} {text:<32} {elapsed:5.0f} s{eta}"
+    # On a terminal the bar redraws in place; in a log, one line per step.
+    sys.stderr.write(f"\r{line}   " if sys.stderr.isatty() else line + "\n")
+    sys.stderr.flush()
+
+
+def _run_dir(out: Path, seed: int, run: Run) -> Path:
+    return out / f"seed{seed}" / run.name
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    if args.seeds < 1:
+        raise EscherError(f"--seeds must be at least 1, got {args.seeds}")
+    out = Path(args.out or Path("reports") / datetime.now().strftime("reproduce_%Y%m%d_%H%M%S"))
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = list(range(args.seed0, args.seed0 + args.seeds))
+    plans = {seed: plan(seed, args.quick) for seed in seeds}
+    if args.only:
+        unknown = sorted(set(args.only) - {r.name for r in plans[seeds[0]]})
+        if unknown:
+            raise EscherError(f"unknown runs {unknown}; runs are {[r.name for r in plans[seeds[0]]]}")
+    (out / "plan.json").write_text(json.dumps(
+        {"quick": args.quick, "seeds": seeds,
+         "runs": {str(s): [r.model_dump(mode="json") for r in p] for s, p in plans.items()}}, indent=1))
+    port = args.port or _free_port()
+    todo = [(seed, run) for seed in seeds for run in plans[seed] if not args.only or run.name in args.only]
+    started = time.monotonic()
+    for i, (seed, run) in enumerate(todo):
+        _progress(i, len(todo), f"seed {seed} {run.name}", started)
+        resume = out / f"seed{seed}" / "checkpoints" / run.resume_from if run.resume_from else None
+        execute(run, _run_dir(out, seed, run), port, f"s{seed}-{run.name.replace('_', '-')}",
+                out / f"seed{seed}" / "checkpoints" / run.name, resume=resume)
+    _progress(len(todo), len(todo), "scoring", started)
+    if sys.stderr.isatty():
+        sys.stderr.write("\n")
+    if args.only:
+        print(f"ran {len(todo)} runs into {out}; `escher analyze {out}` scores a complete report")
+        return 0
+    summary = analyze_report(out, wall_s=time.monotonic() - started)
+    print(f"report: {out / 'report.md'}")
+    _print_headline(summary)
+    return 0
+
+
+def analyze_report(out: Path, wall_s: float | None = None) -> dict:
+    """Score every run of a report folder and write metrics.json, report.md, figures."""
+    meta_plan = json.loads((out / "plan.json").read_text())
+    per_seed = []
+    first_data = None
+    first_runs: list[Run] = []
+    sim_s = 0.0
+    for seed in meta_plan["seeds"]:
+        runs = [Run.model_validate(r) for r in meta_plan["runs"][str(seed)]]
+        data = {}
+        for run in runs:
+            recording = _run_dir(out, seed, run) / "run.mcap"
+            if not recording.is_file():
+                raise EscherError(f"{recording} is missing: run `escher reproduce` to completion first")
+            data[run.name] = score.load(recording)
+            sim_s += run.duration_s
+        per_seed.append(report.score_seed(runs, data))
+        if first_data is None:
+            first_data, first_runs = data, runs
+    summary = report.aggregate(per_seed)
+    names = report.figures(first_runs, first_data, out) if first_data else []
+    names.append(report.table_figure(summary, out))
+    previous = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
+    wall = wall_s if wall_s is not None else previous.get("meta", {}).get("wall_s", math.nan)
+    meta = {"seeds": len(per_seed), "quick": meta_plan["quick"], "runs": sum(len(r) for r in meta_plan["runs"].values()),
+            "wall_s": wall, "sim_s": sim_s, "figures": names}
+    (out / "metrics.json").write_text(json.dumps({"meta": meta, "summary": summary, "per_seed": per_seed},
+                                                 indent=1, allow_nan=True))
+    (out / "report.md").write_text(report.markdown(summary, meta))
+    return summary
+
+
+def _print_headline(summary: dict) -> None:
+    for section, name, label, paper, goal, cmp in report.ROWS:
+        stat = summary.get(section, {}).get(name)
+        if stat is not None and goal is not None:
+            print(f"  {label}: {report._fmt(stat['median'])} (paper {paper}; goal "
+                  f"{'≤' if cmp == 'le' else '≥'} {report._fmt(goal)})")
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    target = Path(args.target)
+    if target.is_dir():
+        if not (target / "plan.json").is_file():
+            raise EscherError(f"{target} is not a report folder (no plan.json)")
+        analyze_report(target)
+        print(f"report: {target / 'report.md'}")
+        return 0
+    if not target.is_file():
+        raise EscherError(f"{target} does not exist")
+    try:
+        data = score.load(target)
+    except ValueError as exc:
+        raise EscherError(str(exc)) from exc
+    result = {
+        "frames": data.frames, "duration_s": float(data.t[-1]) if data.frames else 0.0,
+        "rms_px": {e: score.rms_px(data, (e,), args.start) for e in ("left", "right")},
+        "residual_deg": {e: dict(zip(("max", "rms"), score.residual_deg(data, e, args.start), strict=True))
+                         for e in ("left", "right")},
+        "dominance_time_s": {j: score.dominance_time(data, j) for j in data.dominance},
+        "problems": data.problems,
+    }
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("reproduce", help="run the paper's gaze experiments and write a report")
+    p.add_argument("--quick", action="store_true", help="shorter runs, one seed by default (a few minutes)")
+    p.add_argument("--seeds", type=int, help="seeds to run (default 5, or 1 with --quick)")
+    p.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--out", help="report folder (default reports/reproduce_<date>_<time>)")
+    p.add_argument("--only", nargs="+", metavar="RUN", help="run only these runs (no report)")
+    p.add_argument("--port", type=int, help="router port (default: a free one)")
+    p.set_defaults(func=_reproduce_defaults)
+
+    p = sub.add_parser("analyze", help="recompute a report's figures from its recordings")
+    p.add_argument("target", help="a report folder, or one run's recording (run.mcap)")
+    p.add_argument("--start", type=float, default=0.0, help="for one recording: score from this time (s)")
+    p.set_defaults(func=cmd_analyze)
+
+
+def _reproduce_defaults(args: argparse.Namespace) -> int:
+    if args.seeds is None:
+        args.seeds = 1 if args.quick else 5
+    return cmd_reproduce(args)

@@ -1,0 +1,100 @@
+"""The paper's gaze experiments as runs: a stimulus, a duration, and each joint's controller.
+
+Every run is one lockstep stack (router, plant, vision, four joint controllers,
+recorder) started by the launcher; see :mod:`.stack`. Durations are simulated seconds;
+``quick`` shortens every run for the test suite. Choices the paper leaves open are
+documented here and in docs/ARCHITECTURE.md ("Reproduction").
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from escher.schemas.messages import JOINTS
+from escher.services.plant.stimuli import PendulumParams, PeripheralFlashes, Scenario, SmoothLight
+
+Kind = Literal["fel", "oracle"]
+
+
+class Joint(BaseModel):
+    """How one joint is driven in a run."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kind: Kind = "fel"
+    mode: str = "adaptive"
+    control: Literal["position", "velocity"] = "position"
+    release_s: float | None = Field(None, description="held until this sim time, then `mode`")
+
+
+class Run(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str
+    experiment: str
+    scenario: Scenario
+    duration_s: float
+    joints: dict[str, Joint]
+    resume_from: str | None = Field(None, description="start from this run's learned weights")
+    score_from_s: float = Field(0.0, description="scoring window starts here (after learning)")
+
+
+def _joints(pan: Joint, tilt: Joint, left: Joint, right: Joint) -> dict[str, Joint]:
+    return dict(zip(JOINTS, (pan, tilt, left, right), strict=True))
+
+
+HELD = Joint(mode="held")
+LINEAR = Joint(mode="linear")
+ADAPTIVE = Joint(mode="adaptive")
+ORACLE = Joint(kind="oracle", mode="oracle")
+
+
+def plan(seed: int, quick: bool = False) -> list[Run]:
+    """Every run of one seed, in the order they must run (saccades resume fixation)."""
+    scale = 0.35 if quick else 1.0
+
+    def d(seconds: float) -> float:
+        return round(seconds * scale, 3)
+
+    light = Scenario(name="smooth_light", seed=seed, duration_s=d(60) + 1, stimulus=SmoothLight())
+    flashes = Scenario(name="peripheral_flashes", seed=seed, duration_s=d(40) + 1,
+                       stimulus=PeripheralFlashes(first_s=0.5, gap_s=(0.3, 0.6), duration_s=1.0))
+    pendulum = Scenario(name="pendulum", seed=seed, duration_s=d(60) + 1, stimulus=PendulumParams())
+    velocity = Joint(mode="adaptive", control="velocity")
+    velocity_linear = Joint(mode="linear", control="velocity")
+    runs = [
+        # Fig 4: left eye under its reflex alone (the reference), right eye adaptive; pan
+        # frozen; tilt, shared by both eyes, adaptive.
+        Run(name="fixation", experiment="fixation", scenario=light, duration_s=d(60),
+            joints=_joints(HELD, ADAPTIVE, LINEAR, ADAPTIVE), score_from_s=d(30)),
+        # Fig 5: peripheral flashes, starting from what fixation learned (as in the paper).
+        Run(name="saccades", experiment="saccades", scenario=flashes, duration_s=d(40),
+            joints=_joints(HELD, ADAPTIVE, LINEAR, ADAPTIVE), resume_from="fixation"),
+        # Fig 6: vergences (and tilt) learn first; pan is released a third of the way in.
+        Run(name="coordination", experiment="coordination", scenario=pendulum, duration_s=d(60),
+            joints=_joints(Joint(mode="adaptive", release_s=d(20)), ADAPTIVE, ADAPTIVE, ADAPTIVE),
+            score_from_s=d(20)),
+    ]
+    # Fig 7: the four cells of the table (pan not controlled / controlled, linear / neural);
+    # "controlled" pan runs under the same kind of control as the vergences.
+    for pan_on in (False, True):
+        for neural in (False, True):
+            eye = ADAPTIVE if neural else LINEAR
+            pan = (ADAPTIVE if neural else LINEAR) if pan_on else HELD
+            name = f"table_pan{'on' if pan_on else 'off'}_{'neural' if neural else 'linear'}"
+            runs.append(Run(name=name, experiment="table", scenario=pendulum, duration_s=d(40),
+                            joints=_joints(pan, ADAPTIVE if neural else LINEAR, eye, eye),
+                            score_from_s=d(20)))
+    runs += [
+        Run(name="oracle_fixation", experiment="oracle", scenario=light, duration_s=d(30),
+            joints=_joints(ORACLE, ORACLE, ORACLE, ORACLE), score_from_s=d(5)),
+        Run(name="oracle_pendulum", experiment="oracle", scenario=pendulum, duration_s=d(30),
+            joints=_joints(ORACLE, ORACLE, ORACLE, ORACLE), score_from_s=d(5)),
+        Run(name="velocity_fixation", experiment="velocity", scenario=light, duration_s=d(60),
+            joints=_joints(HELD, velocity, velocity_linear, velocity), score_from_s=d(30)),
+        Run(name="velocity_pendulum", experiment="velocity", scenario=pendulum, duration_s=d(40),
+            joints=_joints(HELD, velocity, velocity_linear, velocity), score_from_s=d(20)),
+    ]
+    return runs

@@ -1,0 +1,106 @@
+"""One run as a stack file, started by the launcher: the real multi-process head.
+
+The stack is the default head's (router, plant in lockstep, vision, one controller
+process per joint) plus a recorder that writes what scoring needs (everything but the
+camera images) to ``run.mcap``. The plant waits for the recorder and for all four
+controllers, runs the scenario for the run's duration and exits; ``--exit-code-from
+plant`` then stops the stack.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from escher.errors import EscherError
+from escher.schemas.messages import JOINTS
+
+from .plan import Run
+
+RECORDED = ("clock", "plant/joints", "plant/truth", "vision/**", "joint/**", "memory/**")
+
+
+def _fel_command(run: Run, joint: str, checkpoint: Path, fps: float) -> str:
+    spec = run.joints[joint]
+    if spec.kind == "oracle":
+        return f"escher run oracle --joint {joint} --input vision"
+    mode, schedule = spec.mode, ""
+    if spec.release_s is not None:
+        schedule = f" --schedule {mode}@{int(math.ceil(spec.release_s * fps))}"
+        mode = "held"
+    return (f"escher run fel --joint {joint} --mode {mode} --control {spec.control}"
+            f" --seed {run.scenario.seed} --checkpoint {checkpoint}{schedule}")
+
+
+def service_name(joint: str) -> str:
+    return "ctl-" + joint.replace("_", "-")
+
+
+def compose(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path, fps: float = 30.0) -> dict:
+    """The stack file (as a dict) for ``run``."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = {"ESCHER_CONNECT": endpoint, "ESCHER_HEAD": head, "ESCHER_LOG_LEVEL": "WARNING"}
+
+    def service(command: str, token: str, **extra: object) -> dict:
+        body = {"command": command, "environment": env, "restart": "no",
+                "depends_on": {"router": {"condition": "service_healthy"}},
+                "x-escher": {"liveliness": f"escher/{head}/alive/{token}"}}
+        body.update(extra)
+        return body
+
+    controllers = {}
+    for joint in JOINTS:
+        token = f"oracle-{joint}" if run.joints[joint].kind == "oracle" else f"fel-{joint}"
+        controllers[service_name(joint)] = service(
+            _fel_command(run, joint, checkpoints / f"fel-{joint}.npz", fps), token)
+    keys = " ".join(f"escher/{head}/{k}" for k in RECORDED)
+    services = {
+        "router": {"command": f"escher router --listen {endpoint} --head {head}",
+                   "environment": {"ESCHER_LOG_LEVEL": "WARNING"}, "restart": "no",
+                   "x-escher": {"liveliness": f"escher/{head}/alive/router"}},
+        "recorder": service(f"escher run recorder -o {run_dir / 'run.mcap'} --keys {keys}", "recorder"),
+        "vision": service("escher run vision", "vision"),
+        **controllers,
+        "plant": service(
+            f"escher run plant --scenario {run_dir / 'scenario.json'} --duration {run.duration_s}"
+            f" --participants 4 --answer-timeout 5",
+            "plant",
+            depends_on={name: {"condition": "service_healthy"}
+                        for name in ("router", "recorder", "vision", *controllers)},
+        ),
+    }
+    return {"name": f"escher-{head}", "x-escher": {"connect": [endpoint]}, "services": services}
+
+
+def execute(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path,
+            resume: Path | None = None, timeout: float = 1800.0) -> Path:
+    """Run one stack to completion; returns the recording. Raises EscherError on failure."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    checkpoints.mkdir(parents=True, exist_ok=True)
+    for old in checkpoints.glob("fel-*.npz"):
+        old.unlink()
+    if resume is not None:
+        for saved in resume.glob("fel-*.npz"):
+            shutil.copy2(saved, checkpoints / saved.name)
+    (run_dir / "scenario.json").write_text(run.scenario.model_dump_json(indent=2))
+    stack = run_dir / "stack.yaml"
+    stack.write_text(yaml.safe_dump(compose(run, run_dir, port, head, checkpoints), sort_keys=False))
+    recording = run_dir / "run.mcap"
+    recording.unlink(missing_ok=True)
+    env = {**os.environ, "ESCHER_STATE_DIR": str(run_dir / "launcher")}
+    with open(run_dir / "stack.log", "w") as log:
+        done = subprocess.run(
+            [sys.executable, "-m", "escher.cli", "up", str(stack), "--exit-code-from", "plant"],
+            env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout, check=False,
+        )
+    if done.returncode != 0 or not recording.is_file():
+        tail = (run_dir / "stack.log").read_text(errors="replace").splitlines()[-15:]
+        raise EscherError(f"run {run.name} failed (exit {done.returncode}); see {run_dir / 'stack.log'}:\n"
+                          + "\n".join(tail))
+    return recording

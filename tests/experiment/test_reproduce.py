@@ -1,0 +1,67 @@
+"""`escher reproduce --quick` end to end through real processes, and `escher analyze`."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from escher.services.experiment.plan import plan
+from escher.services.experiment.stack import compose
+
+
+def test_plan_is_deterministic_and_complete():
+    runs = plan(3, quick=True)
+    assert [r.name for r in runs] == [r.name for r in plan(3, quick=True)]
+    assert {r.experiment for r in runs} == {"fixation", "saccades", "coordination", "table", "oracle", "velocity"}
+    assert all(r.scenario.seed == 3 for r in runs)
+    fixation = runs[0]
+    assert fixation.joints["vergence_left"].mode == "linear"
+    assert fixation.joints["vergence_right"].mode == "adaptive"
+
+
+def test_stack_has_one_process_per_service(tmp_path):
+    run = plan(0, quick=True)[2]  # coordination: pan released later
+    stack = compose(run, tmp_path, 7447, "h", tmp_path / "ck")
+    assert set(stack["services"]) == {"router", "recorder", "vision", "plant", "ctl-pan", "ctl-tilt",
+                                      "ctl-vergence-left", "ctl-vergence-right"}
+    assert "--schedule adaptive@" in stack["services"]["ctl-pan"]["command"]
+    assert "--mode held" in stack["services"]["ctl-pan"]["command"]
+    assert stack["services"]["plant"]["depends_on"]["recorder"]["condition"] == "service_healthy"
+
+
+@pytest.mark.timeout(900)
+def test_reproduce_quick_end_to_end(tmp_path):
+    out = tmp_path / "report"
+    done = subprocess.run([sys.executable, "-m", "escher.cli", "reproduce", "--quick", "--out", str(out)],
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    summary = metrics["summary"]
+    for section in ("fixation", "saccades", "coordination", "table", "jacobian", "oracle", "velocity"):
+        assert section in summary
+    for name in ("fig4_fixation.png", "fig5_saccades.png", "fig6_coordination.png", "fig7_table.png"):
+        assert (out / name).stat().st_size > 5000
+    report = (out / "report.md").read_text()
+    assert "| Fig 7: neural / linear, pan not controlled | 0.28 |" in report
+    # The learning eye beats the reflex eye, and learning helps the pendulum table.
+    assert summary["fixation"]["rms_px_right"]["median"] < summary["fixation"]["rms_px_left"]["median"]
+    assert summary["table"]["ratio_pan_off"]["median"] < 1.0
+    assert math.isfinite(summary["fixation"]["dominance_time_s"]["median"])
+
+    # Scoring from the recordings alone gives the same numbers again.
+    again = subprocess.run([sys.executable, "-m", "escher.cli", "analyze", str(out)],
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    rescored = json.loads((out / "metrics.json").read_text())["summary"]
+    for section, values in summary.items():
+        for name, stat in values.items():
+            np.testing.assert_equal(rescored[section][name]["median"], stat["median"])
+    single = subprocess.run([sys.executable, "-m", "escher.cli", "analyze",
+                             str(out / "seed0" / "fixation" / "run.mcap")],
+                            capture_output=True, text=True, timeout=120)
+    assert single.returncode == 0 and json.loads(single.stdout)["frames"] > 100
