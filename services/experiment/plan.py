@@ -59,7 +59,7 @@ def plan(seed: int, quick: bool = False) -> list[Run]:
         return round(seconds * scale, 3)
 
     light = Scenario(name="smooth_light", seed=seed, duration_s=d(60) + 1, stimulus=SmoothLight())
-    flashes = Scenario(name="peripheral_flashes", seed=seed, duration_s=d(40) + 1,
+    flashes = Scenario(name="peripheral_flashes", seed=seed, duration_s=d(60) + 1,
                        stimulus=PeripheralFlashes(first_s=0.5, gap_s=(0.3, 0.6), duration_s=1.0))
     pendulum = Scenario(name="pendulum", seed=seed, duration_s=d(60) + 1, stimulus=PendulumParams())
     velocity = Joint(mode="adaptive", control="velocity")
@@ -70,7 +70,7 @@ def plan(seed: int, quick: bool = False) -> list[Run]:
         Run(name="fixation", experiment="fixation", scenario=light, duration_s=d(60),
             joints=_joints(HELD, ADAPTIVE, LINEAR, ADAPTIVE), score_from_s=d(30)),
         # Fig 5: peripheral flashes, starting from what fixation learned (as in the paper).
-        Run(name="saccades", experiment="saccades", scenario=flashes, duration_s=d(40),
+        Run(name="saccades", experiment="saccades", scenario=flashes, duration_s=d(60),
             joints=_joints(HELD, ADAPTIVE, LINEAR, ADAPTIVE), resume_from="fixation"),
         # Fig 6: vergences (and tilt) learn first; pan is released a third of the way in.
         Run(name="coordination", experiment="coordination", scenario=pendulum, duration_s=d(60),

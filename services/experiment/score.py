@@ -210,9 +210,9 @@ def jacobian(runs: list[RunData], joint: str = "vergence_right", eye: str = "rig
             e = data.error[eye][k, 0]
             u = data.command[joint][k] - data.q[joint][k]
             truth = -data.horizontal[eye][k]
-            if abs(truth) > 1e-3 and not math.isnan(u):
+            if abs(truth) >= math.radians(5.0) and not math.isnan(u):  # mostly horizontal jumps
                 samples.append((abs(e), u, truth))
-    bands = [(0.0, 44.0), (44.0, 140.0), (140.0, 240.0)]
+    bands = [(44.0, 140.0), (140.0, 240.0)]  # log-of-spherical zone, periphery
     out: dict[str, object] = {"samples": len(samples), "bands": []}
     ratios = []
     for lo, hi in bands:

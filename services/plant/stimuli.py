@@ -76,6 +76,10 @@ class PeripheralFlashes(_Params):
     duration_s: float = Field(1.0, gt=0)
     min_offset_deg: float = Field(20.0, ge=0)
     max_offset_deg: float = Field(40.0, ge=0)
+    max_from_ahead_deg: float = Field(
+        35.0, gt=0, le=90,
+        description="keep flashes within this angle of straight ahead, so the gaze does not "
+                    "random-walk to the joint limits over many flashes")
     distance_m: tuple[float, float] = (1.0, 2.0)
     radius: float = Field(0.03, ge=0)
     intensity: float = Field(255.0, ge=0, le=255)
@@ -216,14 +220,18 @@ class PeripheralFlashesStimulus(Stimulus):
         g = np.asarray(direction, float) / np.linalg.norm(direction)
         rng = np.random.default_rng(self._streams[i])
         off = math.radians(rng.uniform(self.p.min_offset_deg, self.p.max_offset_deg))
-        around = rng.uniform(0.0, 2.0 * math.pi)
+        arounds = rng.uniform(0.0, 2.0 * math.pi, 32)
         dist = rng.uniform(*self.p.distance_m)
         # Orthonormal basis around the gaze; +z-ish "up" unless gazing vertically.
         up = np.array([0.0, 0.0, 1.0]) if abs(g[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
         e1 = np.cross(up, g)
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(g, e1)
-        d = math.cos(off) * g + math.sin(off) * (math.cos(around) * e1 + math.sin(around) * e2)
+        ahead = np.array([1.0, 0.0, 0.0])
+        limit = math.cos(math.radians(self.p.max_from_ahead_deg))
+        candidates = [math.cos(off) * g + math.sin(off) * (math.cos(a) * e1 + math.sin(a) * e2) for a in arounds]
+        # The first seeded direction that stays near straight ahead, else the nearest to it.
+        d = next((c for c in candidates if c @ ahead >= limit), max(candidates, key=lambda c: c @ ahead))
         return np.asarray(origin, float) + dist * d
 
     def targets(self, t: float, gaze: tuple[np.ndarray, np.ndarray] | None = None) -> list[TargetSpec]:
