@@ -102,11 +102,11 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
     names = report.figures(first_runs, first_data, out) if first_data else []
     names.append(report.table_figure(summary, out))
     previous = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
-    wall = wall_s if wall_s is not None else previous.get("meta", {}).get("wall_s", math.nan)
+    wall = wall_s if wall_s is not None else previous.get("meta", {}).get("wall_s") or math.nan
     meta = {"seeds": len(per_seed), "quick": meta_plan["quick"], "runs": sum(len(r) for r in meta_plan["runs"].values()),
             "wall_s": wall, "sim_s": sim_s, "figures": names}
-    (out / "metrics.json").write_text(json.dumps({"meta": meta, "summary": summary, "per_seed": per_seed},
-                                                 indent=1, allow_nan=True))
+    (out / "metrics.json").write_text(json.dumps(
+        report.jsonable({"meta": meta, "summary": summary, "per_seed": per_seed}), indent=1, allow_nan=False))
     (out / "report.md").write_text(report.markdown(summary, meta))
     return summary
 
@@ -141,7 +141,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         "dominance_time_s": {j: score.dominance_time(data, j) for j in data.dominance},
         "problems": data.problems,
     }
-    print(json.dumps(result, indent=1))
+    print(json.dumps(report.jsonable(result), indent=1, allow_nan=False))
     return 0
 
 

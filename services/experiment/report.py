@@ -15,6 +15,17 @@ from .score import RunData, acquisitions, coordination, dominance_time, error_po
 FRAME_MS = 1000 / 30
 
 
+def jsonable(value: object) -> object:
+    """The value with NaN and infinities as null, so the file is strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    return value
+
+
 def _median_frames(values: list[float]) -> float:
     finite = [v for v in values if math.isfinite(v)]
     return float(np.median(finite)) if finite else math.nan

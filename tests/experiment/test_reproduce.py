@@ -6,6 +6,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -65,3 +66,13 @@ def test_reproduce_quick_end_to_end(tmp_path):
                              str(out / "seed0" / "fixation" / "run.mcap")],
                             capture_output=True, text=True, timeout=120)
     assert single.returncode == 0 and json.loads(single.stdout)["frames"] > 100
+
+
+def test_analyze_of_the_committed_sample_is_repeatable():
+    sample = str(Path(__file__).resolve().parents[2] / "recordings" / "sample" / "sample.mcap")
+    runs = [subprocess.run([sys.executable, "-m", "escher.cli", "analyze", sample],
+                           capture_output=True, text=True, timeout=120) for _ in range(2)]
+    assert all(r.returncode == 0 for r in runs), runs[0].stderr
+    first, second = (json.loads(r.stdout) for r in runs)
+    assert first == second
+    assert first["frames"] == 90 and first["residual_deg"]["right"]["rms"] > 0
