@@ -31,8 +31,6 @@ Modes: ``held`` (frozen), ``linear`` (reflex only: the paper's reference eye),
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +39,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from escher.atomic import atomic_writer
 from escher.schemas.messages import JOINTS, Prototype
 
 from .network import Network
@@ -246,19 +245,9 @@ class FelController:
     # ---- checkpoints ------------------------------------------------------------------
     def save(self, path: Path) -> None:
         """Write weights, momentum and settings atomically (a crash never leaves half a file)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         meta = {"params": self.params.model_dump(), "mode": self.mode, "dominance": self.dominance}
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, meta=np.array(json.dumps(meta)), **self.net.state())
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_writer(Path(path)) as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **self.net.state())
 
     def restore(self, path: Path) -> None:
         """Load a checkpoint written by :meth:`save` for the same joint and network shape."""
