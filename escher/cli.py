@@ -12,6 +12,7 @@ import os
 import sys
 from pathlib import Path
 
+from escher.argtypes import positive_seconds
 from escher.errors import EscherError
 
 PROG = "escher"
@@ -34,16 +35,6 @@ def _open_bus(args: argparse.Namespace):
     from escher.zconf import ZenohSettings
 
     return ZenohBus.open(ZenohSettings.from_env(connect=args.connect, config_file=args.zenoh_config))
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
-    return value
 
 
 # ----------------------------------------------------------------------------- commands
@@ -212,21 +203,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("topics", help="keys heard on the bus, with schema and rate")
     p.add_argument("keyexpr", nargs="?", default="escher/**")
-    p.add_argument("--window", type=_positive, default=2.0, help="seconds to listen (default 2)")
+    p.add_argument("--window", type=positive_seconds, default=2.0, help="seconds to listen (default 2)")
     _add_bus_flags(p)
     p.set_defaults(func=cmd_topics)
 
     p = sub.add_parser("echo", help="print decoded messages as JSON lines")
     p.add_argument("keyexpr")
     p.add_argument("-n", "--count", type=int, help="stop after N messages")
-    p.add_argument("--timeout", type=_positive, help="stop after this many seconds")
+    p.add_argument("--timeout", type=positive_seconds, help="stop after this many seconds")
     p.add_argument("--raw", action="store_true", help="print sizes and leading bytes, not decoded messages")
     _add_bus_flags(p)
     p.set_defaults(func=cmd_echo)
 
     p = sub.add_parser("hz", help="message rate and jitter per key")
     p.add_argument("keyexpr")
-    p.add_argument("--window", type=_positive, default=5.0, help="seconds to listen (default 5)")
+    p.add_argument("--window", type=positive_seconds, default=5.0, help="seconds to listen (default 5)")
     _add_bus_flags(p)
     p.set_defaults(func=cmd_hz)
 
@@ -234,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="snapshot", help="output folder (default ./snapshot)")
     p.add_argument("--live", action="store_true", help="from a running head instead of a fresh simulation")
     p.add_argument("--head", default=os.environ.get("ESCHER_HEAD", "head"))
-    p.add_argument("--timeout", type=_positive, default=10.0)
+    p.add_argument("--timeout", type=positive_seconds, default=10.0)
     p.add_argument("--scenario", metavar="FILE", help="offline: scenario file")
     p.add_argument("--stimulus", choices=["smooth_light", "fixed_light"], help="offline: built-in stimulus")
     p.add_argument("--seed", type=int)
@@ -244,7 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("health", help="exit 0 if a liveliness token matching KEYEXPR is present")
     p.add_argument("keyexpr", help="for example escher/head/alive/plant")
-    p.add_argument("--timeout", type=_positive, default=1.0)
+    p.add_argument("--timeout", type=positive_seconds, default=1.0)
     _add_bus_flags(p)
     p.set_defaults(func=cmd_health)
 
@@ -253,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--head", default=os.environ.get("ESCHER_HEAD", "head"))
     p.add_argument("--mode", help="switch the service to this mode")
     p.add_argument("--set", action="append", type=_parse_assignment, metavar="NAME=VALUE")
-    p.add_argument("--timeout", type=_positive, default=2.0)
+    p.add_argument("--timeout", type=positive_seconds, default=2.0)
     _add_bus_flags(p)
     p.set_defaults(func=cmd_config)
     return parser

@@ -13,17 +13,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from escher.argtypes import positive_float
 from escher.errors import EscherError
-
-
-def _rate(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive rate, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive rate, got {text!r}")
-    return value
 
 
 def _bus_flags(p: argparse.ArgumentParser, *, node: bool) -> None:
@@ -131,7 +122,7 @@ def register(subparsers: Any) -> None:
 
     p = subparsers.add_parser("play", help="republish a recording with its timing (like ros2 bag play)")
     p.add_argument("files", nargs="+", metavar="FILE", help="MCAP file(s), played in order")
-    p.add_argument("--rate", type=_rate, default=1.0, help="time scale: 2 plays twice as fast (default 1)")
+    p.add_argument("--rate", type=positive_float, default=1.0, help="time scale: 2 plays twice as fast (default 1)")
     p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     p.add_argument("--keys", nargs="+", metavar="KEYEXPR", help="only keys matching these expressions")
     p.add_argument("--as-fast-as-possible", action="store_true", help="ignore recorded timing")

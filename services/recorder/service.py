@@ -17,29 +17,10 @@ from datetime import datetime
 from pathlib import Path
 
 from escher.errors import ConfigError
+from escher.argtypes import positive_float, positive_int
 from escher.node import Node
 
 from .core import DEFAULT_CHUNK, Recorder, RecorderSettings
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
 
 
 def default_output() -> Path:
@@ -53,19 +34,19 @@ def add_arguments(parser: argparse.ArgumentParser, *, keys_flag: bool = True) ->
     if keys_flag:
         parser.add_argument("--keys", nargs="+", metavar="KEYEXPR", default=None,
                             help="absolute key expressions to record (default escher/**)")
-    parser.add_argument("--max-bytes", type=_positive_int, help="rotate after a file reaches N bytes")
-    parser.add_argument("--max-seconds", type=_positive_float,
+    parser.add_argument("--max-bytes", type=positive_int, help="rotate after a file reaches N bytes")
+    parser.add_argument("--max-seconds", type=positive_float,
                         help="rotate after a file spans S seconds of recorded (message) time")
-    parser.add_argument("--chunk-size", type=_positive_int, default=DEFAULT_CHUNK,
+    parser.add_argument("--chunk-size", type=positive_int, default=DEFAULT_CHUNK,
                         help=f"uncompressed bytes per MCAP chunk (default {DEFAULT_CHUNK})")
     parser.add_argument("--flush-interval", type=float, default=1.0,
                         help="close the open chunk every S wall seconds (0: only when full; default 1)")
     parser.add_argument("--epoch", type=float,
                         help="log-time epoch, Unix s (default: wall clock at the first message minus its t)")
-    parser.add_argument("--image-every", type=_positive_int, default=1, metavar="N",
+    parser.add_argument("--image-every", type=positive_int, default=1, metavar="N",
                         help="keep only camera frames whose index is a multiple of N (default 1: all)")
-    parser.add_argument("--duration", type=_positive_float, help="stop after S wall seconds")
-    parser.add_argument("--count", type=_positive_int, help="stop after N recorded messages")
+    parser.add_argument("--duration", type=positive_float, help="stop after S wall seconds")
+    parser.add_argument("--count", type=positive_int, help="stop after N recorded messages")
     parser.add_argument("--name", default="recorder", help="service name (default recorder)")
 
 
