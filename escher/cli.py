@@ -191,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_experiments(sub)
 
+    from escher.services.view.cli import register as register_view
+
+    register_view(sub)
+
     p = sub.add_parser("demo", help="run the demo stack: it starts, exchanges messages, stops by itself")
     p.add_argument("--stack", help="stack file (default deploy/demo.yaml)")
     p.set_defaults(func=cmd_demo)

@@ -1,0 +1,136 @@
+"""``escher view``: watch a running head live in the Foxglove app, or as PNG files.
+
+:func:`register` adds the sub-command to the ``escher`` parser; its handler returns an
+exit code and raises :class:`escher.errors.EscherError` with one line for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from escher.errors import EscherError
+
+DESCRIPTION = """\
+Watch a running head: both foveated camera views with the detected target (red ring)
+and the gaze (green cross) marked, the visual error of each eye and each joint
+controller's dominance. Live in the Foxglove app through a WebSocket server on
+loopback (Open connection > Foxglove WebSocket > ws://127.0.0.1:8765; topics
+/view/camera/<eye>, /view/error/<eye>, /view/dominance/<joint>), and with --png DIR
+as view_cameras.png and view_plots.png, rewritten every --every seconds or once."""
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a TCP port 0-65535, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port 0-65535, got {text!r}")
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The view's own flags (the bus flags come from :func:`escher.service.add_common_arguments`)."""
+    from escher.service import add_common_arguments
+
+    live = p.add_argument_group("Foxglove")
+    live.add_argument("--host", default="127.0.0.1",
+                      help="address the WebSocket server binds (default 127.0.0.1: this machine only)")
+    live.add_argument("--port", type=_port, default=8765, help="WebSocket port (default 8765; 0 = any free port)")
+    live.add_argument("--no-server", action="store_true", help="no Foxglove server (PNG only)")
+    live.add_argument("--image-rate", type=_positive, default=10.0, metavar="HZ",
+                      help="most camera images a second sent to Foxglove (default 10)")
+    png = p.add_argument_group("PNG")
+    png.add_argument("--png", type=Path, metavar="DIR", help="write view_cameras.png and view_plots.png into DIR")
+    png.add_argument("--every", type=_positive, default=1.0, metavar="S", help="rewrite the PNGs every S s (default 1)")
+    png.add_argument("--once", action="store_true",
+                     help="write the PNGs once both eyes have a frame and an observation, then exit")
+    p.add_argument("--window", type=_positive, default=10.0, metavar="S",
+                   help="seconds of simulated time in the plots (default 10)")
+    p.add_argument("--duration", type=_positive, metavar="S",
+                   help="stop after S s (with --once: give up after S s, default 15)")
+    add_common_arguments(p)
+
+
+def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``view`` to the ``escher`` sub-commands; returns its parser."""
+    p = subparsers.add_parser("view", help="watch a running head live in Foxglove, or as PNG",
+                              description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(p)
+    p.set_defaults(func=cmd_view)
+    return p
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """Run the view as the flags say; prints where to connect and what it wrote."""
+    from escher.schemas import keys
+
+    from escher.bus import ZenohBus
+    from escher.node import Node, install_signal_handlers
+    from escher.service import settings_from_args, setup_logging
+
+    from .live import FoxgloveView
+    from .service import SERVICE, ViewOptions, run
+
+    setup_logging(args.log_level)
+    try:
+        keys.check_name(args.head, "head")
+    except ValueError as exc:
+        raise EscherError(str(exc)) from exc
+    options = ViewOptions(png=args.png, every=args.every, once=args.once, duration=args.duration,
+                          window=args.window, image_rate=args.image_rate)
+    if args.png is not None:
+        try:
+            args.png.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise EscherError(f"cannot create the PNG folder {args.png}: {exc.strerror}") from exc
+    if args.png is None and args.no_server:
+        raise EscherError("nothing to do: --no-server needs --png DIR")
+    server = None if (args.once or args.no_server) else FoxgloveView(args.head, args.host, args.port)
+    try:
+        node = Node(SERVICE, args.head, ZenohBus.open(settings_from_args(args)))
+        install_signal_handlers(node)
+        if server is not None:
+            print(f"Foxglove: open connection > Foxglove WebSocket > {server.url}", flush=True)
+        if options.png is not None and not options.once:
+            print(f"writing PNGs to {options.png} every {options.every:g} s", flush=True)
+        try:
+            stats = run(node, options, server)
+        finally:
+            node.close()
+    finally:
+        if server is not None:
+            server.stop()
+    for path in stats.written if options.once else []:
+        print(path)
+    print(f"view: {stats.frames} frames, {stats.observations} observations, "
+          f"{stats.diagnostics} diagnostics; {stats.images_published} images sent, "
+          f"{stats.png_writes} PNG writes", flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m escher.services.view [flags]``: the same command without ``escher``."""
+    parser = argparse.ArgumentParser(prog="escher view", description=DESCRIPTION,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        return cmd_view(args)
+    except EscherError as exc:
+        print(f"escher view: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
