@@ -23,6 +23,10 @@ Velocity control (from the target's self-motion-corrected flow): the command is 
 ``u`` rad/s, where the reflex maps the target's image velocity, plus a weak position
 term that keeps the target from drifting off.
 
+When nothing has been seen for ``recentre_after_frames`` frames (2 s by default), the
+joint drifts back towards its rest angle: an innate looking-around that lets a head
+whose target left the field (or that turned to a limit) find it again.
+
 Modes: ``held`` (frozen), ``linear`` (reflex only: the paper's reference eye),
 ``adaptive`` (reflex + network, learning), ``fixed`` (reflex + network, no learning),
 ``playback`` (a memory prototype plays through the joint; learning is gated).
@@ -50,7 +54,7 @@ Control = Literal["position", "velocity"]
 
 # Settable at run time through the config queryable; the rest is fixed at start.
 SETTABLE = ("gain", "velocity_gain", "velocity_position_gain", "learning_rate", "momentum",
-            "weight_decay", "delay_frames", "dominance_smoothing")
+            "weight_decay", "delay_frames", "dominance_smoothing", "recentre_after_frames", "recentre_rate")
 
 
 class FelParams(BaseModel):
@@ -70,6 +74,9 @@ class FelParams(BaseModel):
     weight_decay: float = Field(1e-5, ge=0, le=1)
     delay_frames: int = Field(2, ge=0, le=30, description="frames between a command and its effect")
     dominance_smoothing: float = Field(0.05, gt=0, le=1, description="EMA factor of the reported dominance")
+    recentre_after_frames: int = Field(
+        60, ge=0, description="target unseen this long: drift back towards rest (0 = never)")
+    recentre_rate: float = Field(0.05, ge=0, le=1, description="share of the way back to rest per frame")
     seed: int = 0
 
 
@@ -123,6 +130,7 @@ class FelController:
         self._sent: deque[float] = deque([0.0, 0.0], maxlen=2)  # efference copy, newest first
         self._playback: _Playback | None = None
         self._schedule: list[tuple[int, str]] = []
+        self._unseen = 0
         self.dominance = 0.0
         self.frames = 0
 
@@ -207,8 +215,15 @@ class FelController:
             if played is not None:
                 self._remember(x.frame, None, played.u_nn)
                 return played
+        self._unseen = 0 if x.seen else self._unseen + 1
         if self.mode == "held" or not x.seen:
             self._remember(x.frame, None, 0.0)
+            p = self.params
+            if self.mode != "held" and p.recentre_after_frames and self._unseen > p.recentre_after_frames:
+                # Nothing seen for a while: an innate drift back towards rest, so a head
+                # that lost its target (or turned to a limit) looks around again.
+                target = x.q * (1.0 - p.recentre_rate)
+                return Step(x.frame, "position", target, 0.0, 0.0, 0.0, self.dominance, False)
             return Step(x.frame, "hold", 0.0, 0.0, 0.0, 0.0, self.dominance, False)
         signal, u_fb = self.reflex(x)
         u_nn, cache = (0.0, None)

@@ -167,3 +167,13 @@ def test_schedule_switches_mode_at_a_frame():
     assert c.mode == "adaptive"
     with pytest.raises(ValueError):
         c.schedule([(1, "sideways")])
+
+
+def test_unseen_target_holds_then_drifts_back_to_rest():
+    c = FelController(FelParams(joint="pan", recentre_after_frames=3, recentre_rate=0.5), mode="adaptive")
+    steps = [c.step(JointInput(frame=k, t=k / 30, seen=False, q=0.4)) for k in range(6)]
+    assert [s.kind for s in steps[:3]] == ["hold"] * 3  # three frames unseen: hold
+    assert steps[3].kind == "position" and steps[3].value == pytest.approx(0.2)
+    assert c.step(JointInput(frame=6, t=0.2, seen=True, error=(5.0, 0.0), q=0.2)).kind == "position"
+    held = FelController(FelParams(joint="pan", recentre_after_frames=1), mode="held")
+    assert all(held.step(JointInput(frame=k, t=0, seen=False, q=0.4)).kind == "hold" for k in range(5))
