@@ -6,6 +6,7 @@ implements it (``add_arguments`` and ``run``, see :mod:`escher.service`).
 
 SERVICES: dict[str, str] = {
     "plant": "escher.services.plant.service",
+    "memory": "escher.services.memory.service",
     "recorder": "escher.services.recorder.service",
     "vision": "escher.services.vision.service",
     "fel": "escher.services.fel.service",

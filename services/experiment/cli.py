@@ -20,6 +20,7 @@ from pathlib import Path
 from escher.errors import EscherError
 
 from . import report, score
+from .memory_report import memory_report, run_memory_experiments
 from .plan import Run, plan
 from .stack import execute
 
@@ -57,13 +58,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         if unknown:
             raise EscherError(f"unknown runs {unknown}; runs are {[r.name for r in plans[seeds[0]]]}")
     (out / "plan.json").write_text(json.dumps(
-        {"quick": args.quick, "seeds": seeds,
+        {"quick": args.quick, "seeds": seeds, "memory": not (args.only or args.no_memory),
          "runs": {str(s): [r.model_dump(mode="json") for r in p] for s, p in plans.items()}}, indent=1))
     port = args.port or _free_port()
-    todo = [(seed, run) for seed in seeds for run in plans[seed] if not args.only or run.name in args.only]
+    todo: list[tuple[int, Run | None]] = [
+        (seed, run) for seed in seeds for run in plans[seed] if not args.only or run.name in args.only]
+    if not args.only and not args.no_memory:
+        todo += [(seed, None) for seed in seeds]  # the memory experiments (§4), per seed
     started = time.monotonic()
     for i, (seed, run) in enumerate(todo):
-        _progress(i, len(todo), f"seed {seed} {run.name}", started)
+        _progress(i, len(todo), f"seed {seed} {run.name if run else 'memory (3 runs)'}", started)
+        if run is None:
+            run_memory_experiments(out, seed, args.quick, port)
+            continue
         resume = out / f"seed{seed}" / "checkpoints" / run.resume_from if run.resume_from else None
         execute(run, _run_dir(out, seed, run), port, f"s{seed}-{run.name.replace('_', '-')}",
                 out / f"seed{seed}" / "checkpoints" / run.name, resume=resume)
@@ -101,13 +108,19 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
     summary = report.aggregate(per_seed)
     names = report.figures(first_runs, first_data, out) if first_data else []
     names.append(report.table_figure(summary, out))
+    memory_md, memory = "", {}
+    if meta_plan.get("memory"):
+        memory_md, memory_figures, memory = memory_report(out, meta_plan["seeds"][0], meta_plan["quick"])
+        names += memory_figures
     previous = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
     wall = wall_s if wall_s is not None else previous.get("meta", {}).get("wall_s") or math.nan
     meta = {"seeds": len(per_seed), "quick": meta_plan["quick"], "runs": sum(len(r) for r in meta_plan["runs"].values()),
+            "memory": bool(meta_plan.get("memory")),
             "wall_s": wall, "sim_s": sim_s, "figures": names}
     (out / "metrics.json").write_text(json.dumps(
-        report.jsonable({"meta": meta, "summary": summary, "per_seed": per_seed}), indent=1, allow_nan=False))
-    (out / "report.md").write_text(report.markdown(summary, meta))
+        report.jsonable({"meta": meta, "summary": summary, "per_seed": per_seed, "memory": memory}),
+        indent=1, allow_nan=False))
+    (out / "report.md").write_text(report.markdown(summary, meta, memory_md))
     return summary
 
 
@@ -152,6 +165,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--out", help="report folder (default reports/reproduce_<date>_<time>)")
     p.add_argument("--only", nargs="+", metavar="RUN", help="run only these runs (no report)")
+    p.add_argument("--no-memory", action="store_true", help="skip the memory experiments (§4)")
     p.add_argument("--port", type=int, help="router port (default: a free one)")
     p.set_defaults(func=_reproduce_defaults)
 

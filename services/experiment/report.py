@@ -148,11 +148,11 @@ def _fmt(value: float) -> str:
     return f"{value:.3g}" if abs(value) < 1000 else f"{value:.0f}"
 
 
-def markdown(summary: dict, meta: dict) -> str:
+def markdown(summary: dict, meta: dict, memory_section: str = "") -> str:
     lines = [
         "# escher reproduction report", "",
         f"{meta['seeds']} seed(s){' (quick)' if meta['quick'] else ''}; "
-        f"{meta['runs']} runs through the real multi-process stack (lockstep, 30 Hz, 50 ms delay); "
+        f"{meta['runs']} gaze runs{' and 3 memory runs per seed' if meta.get('memory') else ''} through the real multi-process stack (lockstep, 30 Hz, 50 ms delay); "
         f"{meta['wall_s']:.0f} s of wall time, {meta['sim_s']:.0f} s simulated.",
         "Every number is the median over seeds, with its range; each is recomputed from the runs' "
         "recordings by `escher analyze`.", "",
@@ -172,6 +172,8 @@ def markdown(summary: dict, meta: dict) -> str:
             met = "yes" if (med <= goal if cmp == "le" else med >= goal) else "**no**"
         goal_text = "—" if goal is None else ("≤ " if cmp == "le" else "≥ ") + _fmt(goal)
         lines.append(f"| {label} | {paper} | {goal_text} | {_fmt(med)}{spread} | {met} |")
+    if memory_section:
+        lines += ["", memory_section]
     lines += ["", "## Figures", ""]
     for fig in meta.get("figures", []):
         lines.append(f"![{fig}]({fig})")

@@ -53,6 +53,14 @@ def test_reproduce_quick_end_to_end(tmp_path):
     assert summary["fixation"]["rms_px_right"]["median"] < summary["fixation"]["rms_px_left"]["median"]
     assert summary["table"]["ratio_pan_off"]["median"] < 1.0
     assert math.isfinite(summary["fixation"]["dominance_time_s"]["median"])
+    # The memory (§4): classes found, reproductions played as the prototypes say.
+    memory = metrics["memory"]
+    assert memory["categorisation"]["classes"] >= 2 and memory["categorisation"]["adjusted_rand_index"] > 0.5
+    assert memory["imitation"]["reproductions"] >= 1
+    assert memory["imitation"]["correlation_prototype_median"] > 0.9
+    assert math.isfinite(memory["stability_none"]["rms_px_median"])
+    assert (out / "fig8_umatrix.png").stat().st_size > 5000
+    assert "Fig 8" in report
 
     # Scoring from the recordings alone gives the same numbers again.
     again = subprocess.run([sys.executable, "-m", "escher.cli", "analyze", str(out)],
@@ -62,6 +70,8 @@ def test_reproduce_quick_end_to_end(tmp_path):
     for section, values in summary.items():
         for name, stat in values.items():
             np.testing.assert_equal(rescored[section][name]["median"], stat["median"])
+    memory_again = json.loads((out / "metrics.json").read_text())["memory"]
+    assert memory_again["categorisation"] == memory["categorisation"]
     single = subprocess.run([sys.executable, "-m", "escher.cli", "analyze",
                              str(out / "seed0" / "fixation" / "run.mcap")],
                             capture_output=True, text=True, timeout=120)

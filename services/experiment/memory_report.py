@@ -1,0 +1,165 @@
+"""The memory part of ``escher reproduce``: run the memory runs, score them, write a section.
+
+``run_memory_experiments(out, seed, quick, port)`` runs :func:`.memory_plan.memory_plan`
+through the real stack into ``out/seed<seed>/<run>/`` and returns the metrics;
+``memory_report(out, seed)`` recomputes the metrics and figures from the recordings
+(and the memory's saved map) alone and returns ``(markdown, figure names, metrics)``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from escher.schemas.messages import JOINTS
+
+from . import memory_score as ms
+from .memory_plan import memory_plan
+from .memory_stack import STATE, execute_memory
+
+GOALS = {  # section, metric, label, paper, goal, comparison
+    "rows": [
+        ("categorisation", "classes", "Fig 8: classes found", "3 clear + 1 uncertain", 4.0, "eq"),
+        ("categorisation", "adjusted_rand_index", "Fig 8: adjusted Rand index vs hidden labels", "—", 0.9, "ge"),
+        ("categorisation", "purity", "Fig 8: purity", "—", None, None),
+        ("recognition", "accuracy", "Recognition of held-out gestures", "—", 0.95, "ge"),
+        ("novelty", "qe_ratio_novel_over_known", "Quantisation error, novel / known", "—", None, None),
+        ("imitation", "correlation_typical_median", "Imitation: reproduced vs typical motion (r)", "—", 0.9, "ge"),
+        ("imitation", "correlation_prototype_median", "Imitation: reproduced vs prototype played (r)", "—", None, None),
+        ("stability_memory", "after_over_before_median", "Tracking after / before a discontinuity, with memory", "—", 1.1, "le"),
+        ("stability_none", "after_over_before_median", "Tracking after / before a discontinuity, without", "—", None, None),
+    ],
+}
+
+
+def _dir(out: Path, seed: int, name: str) -> Path:
+    return out / f"seed{seed}" / name
+
+
+def run_memory_experiments(out: Path, seed: int, quick: bool, port: int) -> dict:
+    """Run every memory run of ``seed`` through the real stack, then score them."""
+    for mr in memory_plan(seed, quick):
+        ck = out / f"seed{seed}" / "checkpoints"
+        resume = ck / mr.run.resume_from if mr.run.resume_from else None
+        execute_memory(mr, _dir(out, seed, mr.name), port, f"s{seed}-{mr.name.replace('_', '-')}",
+                       ck / mr.name, resume=resume)
+    return score_memory(out, seed)
+
+
+def score_memory(out: Path, seed: int) -> dict:
+    """Every memory metric of one seed, from its recordings and saved map."""
+    m, state = ms.restore_map(_dir(out, seed, "memory_train") / STATE)
+    train = ms.load(_dir(out, seed, "memory_train") / "run.mcap")
+    labels = ms.pattern_labels(state, train)
+    recall = ms.load_run(_dir(out, seed, "memory_recall") / "run.mcap")
+    none = ms.load(_dir(out, seed, "memory_none") / "run.mcap")
+    imitation = ms.imitation(recall)
+    return {
+        "categorisation": ms.categorisation(m, labels),
+        "recognition": ms.recognition(recall, ms.majority(m, labels)),
+        "novelty": ms.novelty(m, labels, seed),
+        "imitation": {k: v for k, v in imitation.items() if k != "rows"},
+        "stability_memory": ms.stability(recall.data),
+        "stability_none": ms.stability(none),
+    }
+
+
+def _fmt(v: float) -> str:
+    return "—" if v is None or not math.isfinite(v) else (f"{v:.0f}" if abs(v) >= 100 else f"{v:.3g}")
+
+
+def _met(value: float, goal: float | None, cmp: str | None) -> str:
+    if goal is None or not math.isfinite(value):
+        return ""
+    ok = {"ge": value >= goal, "le": value <= goal, "eq": value == goal}[cmp or "ge"]
+    return "yes" if ok else "no"
+
+
+def memory_report(out: Path, seed: int = 0, quick: bool = False) -> tuple[str, list[str], dict]:
+    """The report section (markdown), its figures (written into ``out``) and its metrics."""
+    metrics = score_memory(out, seed)
+    names = figures(out, seed)
+    lines = ["## Sensorimotor memory (§4, Fig 8)", "",
+             f"Seed {seed}{', quick runs' if quick else ''}: a training run (memory learning), then held-out "
+             "gestures with the map read-only and reproduction on, and the same without the memory. "
+             "Labels come from the plant's ground truth, never from the memory.", "",
+             "| | reproduction | paper | goal | met |", "|---|---|---|---|---|"]
+    for section, name, label, paper, goal, cmp in GOALS["rows"]:
+        value = metrics.get(section, {}).get(name, math.nan)
+        sign = {"ge": "≥ ", "le": "≤ ", "eq": ""}.get(cmp or "", "")
+        lines.append(f"| {label} | {_fmt(value)} | {paper} | {sign + _fmt(goal) if goal is not None else ''} "
+                     f"| {_met(value, goal, cmp)} |")
+    c = metrics["categorisation"]
+    lines += ["", f"{_fmt(c['patterns'])} training gestures; map quantisation error {_fmt(c['quantisation_error'])}, "
+              f"topographic error {_fmt(c['topographic_error'])}. "
+              f"{_fmt(metrics['imitation']['reproductions'])} reproductions played.", ""]
+    lines += [f"![{n}]({n})" for n in names]
+    return "\n".join(lines) + "\n", names, metrics
+
+
+def figures(out: Path, seed: int) -> list[str]:
+    """Fig 8 (U-matrix with the classes found and the hidden labels) and the imitation figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m, state = ms.restore_map(_dir(out, seed, "memory_train") / STATE)
+    train = ms.load(_dir(out, seed, "memory_train") / "run.mcap")
+    labels = ms.pattern_labels(state, train)
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    ax.imshow(m.u_matrix(), cmap="Greys", origin="upper")
+    classes = m.unit_class
+    for r in range(classes.shape[0]):
+        for col in range(classes.shape[1]):
+            if col + 1 < classes.shape[1] and classes[r, col] != classes[r, col + 1]:
+                ax.plot([col + 0.5, col + 0.5], [r - 0.5, r + 0.5], color="tab:red", lw=2)
+            if r + 1 < classes.shape[0] and classes[r, col] != classes[r + 1, col]:
+                ax.plot([col - 0.5, col + 0.5], [r + 0.5, r + 0.5], color="tab:red", lw=2)
+    marks = {"horizontal": "H", "vertical": "V", "circular": "C", "depth": "D"}
+    rng = np.random.default_rng(0)
+    for (r, col), lab in zip(m.winners(m.patterns), labels, strict=True):
+        dx, dy = rng.uniform(-0.3, 0.3, 2)
+        ax.text(col + dx, r + dy, marks.get(lab, "?"), color="tab:blue", fontsize=8, ha="center", va="center")
+    ax.set_title("Fig 8: U-matrix (dark = boundary), classes found (red),\nhidden labels of the gestures (letters)")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    names = [_save(fig, out / "fig8_umatrix.png")]
+
+    recall = ms.load_run(_dir(out, seed, "memory_recall") / "run.mcap")
+    data = recall.data
+    shown = sorted(recall.prototypes)[:3]
+    if shown:
+        fig, axes = plt.subplots(1, len(shown), figsize=(4 * len(shown), 3.2), squeeze=False)
+        for ax, frame in zip(axes[0], shown, strict=True):
+            length = len(recall.prototypes[frame][0].values)
+            cat = next((c for c in recall.categories if c.frame < frame and c.reproduce
+                        and frame - c.frame <= 60), None)
+            start = max(0, (cat.frame if cat else frame) - length - 10)
+            end = min(data.frames - 1, frame + length + 10)
+            t = data.t[start:end + 1]
+            for j, colour in zip(JOINTS[1:], ("tab:green", "tab:blue", "tab:orange"), strict=True):
+                ax.plot(t, np.degrees(data.q[j][start:end + 1] - data.q[j][start]), color=colour, label=j)
+            shown_label = [i for i in range(start, end + 1) if data.label[i]]
+            if shown_label:
+                ax.axvspan(data.t[shown_label[0]], data.t[shown_label[-1]], color="0.9", label="stimulus shown")
+            ax.axvspan(data.t[frame], data.t[min(frame + length, data.frames - 1)], color="tab:red", alpha=0.1,
+                       label="reproduction")
+            ax.set_title(f"{data.label[cat.frame] if cat else '?'} → class {recall.prototypes[frame][0].class_id}")
+            ax.set_xlabel("time (s)")
+        axes[0][0].set_ylabel("joint angle from start (deg)")
+        axes[0][0].legend(fontsize=7)
+        fig.suptitle("Imitation: tracking the stimulus (grey), then the memory's reproduction (red)")
+        names.append(_save(fig, out / "memory_imitation.png"))
+    return names
+
+
+def _save(fig, path: Path) -> str:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path.name

@@ -1,0 +1,221 @@
+"""The memory's core, without any transport: frames in, categories and prototypes out.
+
+Per frame it gets a :class:`FrameSample` (each joint's command, each eye's flow, seen
+or not). When a gesture ends (:class:`Segmenter`), it builds the gesture's pattern,
+identifies it on the map, learns it (unless the map is read-only, or the memory's own
+prototypes drove the head during it) and answers with a :class:`Category`. When the
+class is known well enough (membership at least ``threshold``, not novel, reproduction
+on), it also answers with one :class:`Prototype` per joint: the class's generic motor
+pattern, the average of its members' normalised motor trajectories scaled back by their
+mean amplitude and stretched to their mean duration, sent as joint *rates*
+(``kind="velocity"``), stamped to start ``lead`` frames after the gesture's last frame.
+
+Rates, not angles: a rate sequence reproduces the gesture's motion from wherever the
+head is when it plays, so the imitation does not snap the head back to where the class's
+members happened to start; and it is what the plant tracks without another controller.
+
+Modes: ``learn`` (train and categorise, never reproduce), ``recall`` (read-only map,
+categorise and reproduce), ``full`` (both).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from escher.schemas.messages import Category, Prototype
+
+from .pattern import Gesture, Pattern, PatternSpec, Segmenter, build_pattern, resample
+from .som import SensorimotorMap, SomParams
+
+MODES: tuple[str, ...] = ("learn", "recall", "full")
+SETTABLE = ("threshold", "lead", "reproduce_after")
+
+
+class MemoryParams(BaseModel):
+    """Everything the memory is configured with (validated once, then passed down)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    joints: tuple[str, ...] = ("pan", "tilt", "vergence_left", "vergence_right")
+    flow: bool = True
+    samples: int = Field(10, ge=2, le=100)
+    stride: int = Field(1, ge=1, le=10, description="record every stride-th frame (the paper: 3 is enough)")
+    min_blank: int = Field(4, ge=1, description="frames with nothing seen that end a gesture")
+    min_frames: int = Field(10, ge=2, description="shorter gestures are ignored")
+    lead: int = Field(12, ge=1, description="frames between a gesture's last frame and its prototype's first")
+    threshold: float = Field(0.8, ge=0, le=1, description="membership that triggers a reproduction")
+    reproduce_after: int = Field(0, ge=0, description="gestures to have learned before reproducing")
+    fps: float = Field(30.0, gt=0)
+    som: SomParams = Field(default_factory=SomParams)
+
+    def spec(self) -> PatternSpec:
+        return PatternSpec(joints=self.joints, flow=self.flow, samples=self.samples, stride=self.stride)
+
+
+@dataclass
+class Motor:
+    """What a remembered pattern keeps to be turned back into motion."""
+
+    shape: np.ndarray  # (joints, detail), displacement / scale
+    scale: float
+    frames: int
+    start: int = 0  # the gesture's first and last frame (for scoring against the stimulus)
+    end: int = 0
+
+
+@dataclass
+class Answer:
+    """The memory's response to one gesture."""
+
+    category: Category
+    prototypes: list[Prototype] = field(default_factory=list)
+    pattern: Pattern | None = None
+
+
+class MemoryCore:
+    """Segment, build, identify, learn, reproduce."""
+
+    def __init__(self, params: MemoryParams | None = None, mode: str = "full") -> None:
+        self.params = params or MemoryParams()
+        self.mode = self._check_mode(mode)
+        self.spec = self.params.spec()
+        self.segmenter = Segmenter(self.params.min_blank, self.params.min_frames)
+        self.map = SensorimotorMap(self.spec.length, self.params.som)
+        self.motor: list[Motor] = []  # parallel to self.map.patterns
+        self.gestures = 0
+        self.reproduced = 0
+        self.skipped = 0  # gestures the memory's own prototypes drove
+
+    @staticmethod
+    def _check_mode(mode: str) -> str:
+        if mode not in MODES:
+            raise ValueError(f"unknown memory mode {mode!r}; expected one of {list(MODES)}")
+        return mode
+
+    def set_mode(self, mode: str) -> None:
+        self.mode = self._check_mode(mode)
+
+    def update_params(self, updates: dict[str, object]) -> None:
+        """Change settable parameters (validated together; nothing changes on error)."""
+        fixed = sorted(set(updates) - set(SETTABLE))
+        if fixed:
+            raise ValueError(f"parameters {fixed} cannot change at run time; settable: {list(SETTABLE)}")
+        self.params = MemoryParams.model_validate({**self.params.model_dump(), **updates})
+
+    def config(self) -> dict[str, float | int | bool | str]:
+        p = self.params
+        eta, sigma = self.map.rates()
+        return {"threshold": p.threshold, "lead": p.lead, "reproduce_after": p.reproduce_after,
+                "rows": p.som.rows, "cols": p.som.cols, "pattern_length": self.spec.length,
+                "stride": p.stride, "gestures": self.gestures, "updates": self.map.updates,
+                "remembered": len(self.motor), "classes": len(self.map.classes),
+                "reproduced": self.reproduced, "skipped": self.skipped,
+                "learning_rate": eta, "sigma": sigma}
+
+    # ---- the stream -----------------------------------------------------------------
+    def add(self, sample) -> Answer | None:  # FrameSample
+        """Feed one frame; returns the memory's answer when a gesture has just ended."""
+        gesture = self.segmenter.add(sample)
+        return None if gesture is None else self.on_gesture(gesture, sample.t)
+
+    def on_gesture(self, gesture: Gesture, t: float) -> Answer:
+        """Identify (then maybe learn and reproduce) one segmented gesture."""
+        pattern = build_pattern(gesture, self.spec)
+        known = self.map.identify(pattern.vector)
+        index = self.gestures
+        self.gestures += 1
+        learn = self.mode in ("learn", "full")
+        if gesture.contaminated:
+            self.skipped += 1
+        elif learn:
+            self.map.learn(pattern.vector)
+            self._keep(pattern)
+        ident = self.map.identify(pattern.vector) if learn and not gesture.contaminated else known
+        prototypes: list[Prototype] = []
+        if (self.mode in ("recall", "full") and ident.class_id is not None and not known.novel
+                and ident.membership >= self.params.threshold and self.map.updates >= self.params.reproduce_after):
+            start = gesture.end + 1 + self.params.lead
+            prototypes = self.prototypes(ident.class_id, start, t)
+            self.reproduced += bool(prototypes)
+        category = Category(
+            t=t, frame=gesture.end, gesture=index, winner=ident.winner, class_id=ident.class_id,
+            membership=ident.membership, quantisation_error=known.quantisation_error,
+            novel=known.novel, reproduce=bool(prototypes),
+        )
+        return Answer(category, prototypes, pattern)
+
+    def _keep(self, pattern: Pattern) -> None:
+        self.motor.append(Motor(pattern.motor, pattern.motor_scale, pattern.frames, pattern.start, pattern.end))
+        self.motor = self.motor[-self.params.som.max_patterns:]
+
+    # ---- reproduction ---------------------------------------------------------------
+    def generic_motion(self, class_id: int) -> tuple[np.ndarray, int]:
+        """The class's typical motion: (joints, frames + 1) displacement (rad), and its frames.
+
+        The mean of the members' normalised trajectories, times their mean amplitude,
+        stretched over their mean duration.
+        """
+        motors = [self.motor[i] for i in self.map.members(class_id)]  # parallel to map.patterns
+        if not motors:
+            raise ValueError(f"class {class_id} has no remembered members")
+        shape = np.mean([m.shape * m.scale for m in motors], axis=0)
+        frames = int(round(np.mean([m.frames for m in motors])))
+        return resample(shape, frames + 1), frames
+
+    def prototypes(self, class_id: int, start: int, t: float) -> list[Prototype]:
+        """One velocity prototype per joint that plays the class's typical motion from frame ``start``."""
+        motion, _ = self.generic_motion(class_id)
+        rates = np.diff(motion, axis=1) * self.params.fps
+        return [Prototype(t=t, frame=start, joint=j, class_id=class_id, kind="velocity",
+                          values=[float(v) for v in rates[i]], frames_per_sample=1, gate_learning=True)
+                for i, j in enumerate(self.params.joints)]
+
+    # ---- persistence ----------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        """Write the map and the labelled patterns atomically (a crash never leaves half a file)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"params": self.params.model_dump(mode="json"), "mode": self.mode, "gestures": self.gestures,
+                "reproduced": self.reproduced, "skipped": self.skipped,
+                "frames": [m.frames for m in self.motor], "scales": [m.scale for m in self.motor],
+                "spans": [[m.start, m.end] for m in self.motor]}
+        shapes = np.array([m.shape for m in self.motor]) if self.motor else np.zeros((0, len(self.params.joints), self.spec.detail))
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, meta=np.array(json.dumps(meta)), shapes=shapes, **self.map.state())
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    def restore(self, path: Path) -> None:
+        """Load a state written by :meth:`save` for the same pattern layout and map size."""
+        with np.load(Path(path), allow_pickle=False) as data:
+            state = {k: data[k] for k in data.files}
+        meta = json.loads(str(state.pop("meta")))
+        saved = MemoryParams.model_validate(meta["params"])
+        if saved.spec().length != self.spec.length:
+            raise ValueError(f"saved patterns have {saved.spec().length} values, this memory's have {self.spec.length}")
+        self.map.load(state)
+        spans = meta.get("spans", [[0, 0]] * len(meta["frames"]))
+        self.motor = [Motor(s, float(sc), int(fr), int(a), int(b)) for s, sc, fr, (a, b)
+                      in zip(state["shapes"], meta["scales"], meta["frames"], spans, strict=True)]
+        self.gestures, self.reproduced, self.skipped = meta["gestures"], meta["reproduced"], meta["skipped"]
+
+
+def load_state(path: Path) -> dict[str, object]:
+    """A saved memory's arrays and metadata, for scoring and figures."""
+    with np.load(Path(path), allow_pickle=False) as data:
+        state: dict[str, object] = {k: data[k] for k in data.files}
+    state["meta"] = json.loads(str(state["meta"]))
+    return state

@@ -1,0 +1,210 @@
+"""From a stream of frames to gestures, and from a gesture to a sensorimotor pattern (§4.2).
+
+A gesture is found by the blank periods around it: it starts at the first frame on
+which vision sees the target and ends at the last one before ``min_blank`` frames in a
+row with nothing seen (shorter dropouts stay inside the gesture). Nobody tells the
+memory where a gesture starts; the stimulus's label never reaches it.
+
+The pattern of a gesture: each joint's motor command, as a displacement from the
+gesture's start (a position command minus the first one; a velocity command
+integrated), and the target's optical flow in each eye (x and y), every ``stride``-th
+frame. Each sequence is resampled to ``samples`` points (10, as in the paper) and
+normalised, which removes the gesture's duration and amplitude; the sequences are
+then butted together into one fixed-length vector.
+
+Normalisation is per *group* by default (the four motor sequences share one scale,
+the flow components another; each sequence loses its mean): the paper's "each
+sequence is normalised" would, taken per sequence, blow a still joint's noise up to
+the same size as the moving joint's motion and erase the very difference between a
+horizontal and a vertical gesture. ``per="sequence"`` is available, with a noise
+floor under each scale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from escher.schemas.messages import JOINTS
+
+FLOW_CHANNELS: tuple[str, ...] = ("left_x", "left_y", "right_x", "right_y")
+
+
+@dataclass(frozen=True)
+class FrameSample:
+    """What one frame tells the memory: seen?, each joint's command, each eye's flow."""
+
+    frame: int
+    t: float
+    seen: bool
+    command: dict[str, float]  # joint -> commanded value (position rad, or rate rad/s)
+    kind: dict[str, str]  # joint -> position | velocity | hold
+    flow: tuple[float, ...]  # FLOW_CHANNELS, px/s (zeros where the eye sees nothing)
+    playback: bool = False  # some controller was playing a memory prototype
+
+
+@dataclass
+class Gesture:
+    """The frames of one gesture, from its first to its last seen frame."""
+
+    samples: list[FrameSample]
+    index: int = 0
+
+    @property
+    def start(self) -> int:
+        return self.samples[0].frame
+
+    @property
+    def end(self) -> int:
+        return self.samples[-1].frame
+
+    @property
+    def frames(self) -> int:
+        return self.end - self.start + 1
+
+    @property
+    def contaminated(self) -> bool:
+        """The memory's own output drove the head during it: not a pattern to learn from."""
+        return any(s.playback for s in self.samples)
+
+
+class Segmenter:
+    """Cuts the frame stream into gestures at blank periods (no target seen)."""
+
+    def __init__(self, min_blank: int = 4, min_frames: int = 10, max_frames: int = 1800) -> None:
+        if min_blank < 1 or min_frames < 2:
+            raise ValueError(f"min_blank must be ≥ 1 and min_frames ≥ 2, got {min_blank}, {min_frames}")
+        self.min_blank, self.min_frames, self.max_frames = min_blank, min_frames, max_frames
+        self._open: list[FrameSample] = []
+        self._blank = 0
+        self.count = 0  # gestures handed out
+        self.discarded = 0  # too short, or too long to be a gesture
+
+    def add(self, sample: FrameSample) -> Gesture | None:
+        """Feed one frame (in frame order); returns a gesture when its blank period is long enough."""
+        if sample.seen:
+            self._open.append(sample)
+            self._blank = 0
+            if len(self._open) > self.max_frames:  # a stimulus that never blanks is no gesture
+                self._open.clear()
+                self.discarded += 1
+            return None
+        if not self._open:
+            return None
+        self._blank += 1
+        if self._blank < self.min_blank:
+            self._open.append(sample)  # a dropout inside the gesture, for now
+            return None
+        while not self._open[-1].seen:
+            self._open.pop()
+        samples, self._open, self._blank = self._open, [], 0
+        if samples[-1].frame - samples[0].frame + 1 < self.min_frames:
+            self.discarded += 1
+            return None
+        gesture = Gesture(samples, self.count)
+        self.count += 1
+        return gesture
+
+
+@dataclass(frozen=True)
+class PatternSpec:
+    """How a gesture becomes a pattern."""
+
+    joints: tuple[str, ...] = JOINTS
+    flow: bool = True
+    samples: int = 10
+    stride: int = 1
+    per: Literal["group", "sequence"] = "group"
+    motor_floor: float = 1e-3  # rad: a displacement below this is noise, not motion
+    flow_floor: float = 5.0  # px/s
+    detail: int = 32  # samples kept of the motor trajectories, for the prototype
+
+    @property
+    def length(self) -> int:
+        return self.samples * (len(self.joints) + (len(FLOW_CHANNELS) if self.flow else 0))
+
+
+@dataclass
+class Pattern:
+    """A gesture's fixed-length vector and what is needed to turn it back into motion."""
+
+    vector: np.ndarray  # (spec.length,)
+    motor: np.ndarray  # (joints, detail): displacement from the start / motor_scale
+    motor_scale: float  # rad
+    frames: int  # the gesture's duration, frames
+    start: int
+    end: int
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def displacement(values: np.ndarray, kinds: list[str], dt: np.ndarray) -> np.ndarray:
+    """A joint's command sequence as displacement from its first value (rad).
+
+    Position commands are angles: the displacement is the angle minus the first one; a
+    ``hold`` (the controller saw nothing) repeats the last angle. Velocity commands are
+    rates: integrated over the frame intervals ``dt``; a hold is a rate of zero.
+    """
+    values = np.asarray(values, float)
+    moving = [k for k in kinds if k != "hold"]
+    if moving and moving[0] == "velocity":
+        rates = np.where(np.array(kinds) == "hold", 0.0, values)
+        out = np.concatenate([[0.0], np.cumsum(rates[:-1] * dt)])
+        return out
+    held = values.copy()
+    last = next((v for v, k in zip(values, kinds) if k != "hold"), 0.0)
+    for i, k in enumerate(kinds):
+        if k == "hold":
+            held[i] = last
+        else:
+            last = held[i]
+    return held - held[0]
+
+
+def resample(sequence: np.ndarray, n: int) -> np.ndarray:
+    """``n`` points evenly spaced over the sequence, linearly interpolated (rows resampled)."""
+    seq = np.atleast_2d(np.asarray(sequence, float))
+    m = seq.shape[1]
+    if m == 1:
+        return np.repeat(seq, n, axis=1)
+    at = np.linspace(0.0, m - 1, n)
+    return np.vstack([np.interp(at, np.arange(m), row) for row in seq])
+
+
+def normalise(group: np.ndarray, per: str, floor: float) -> tuple[np.ndarray, float]:
+    """Remove each row's mean and divide by the group's (or each row's) peak; returns the scale."""
+    centred = group - group.mean(axis=1, keepdims=True)
+    if per == "sequence":
+        scales = np.maximum(np.abs(centred).max(axis=1, keepdims=True), floor)
+        return centred / scales, float(scales.max())
+    scale = max(float(np.abs(centred).max()), floor)
+    return centred / scale, scale
+
+
+def build_pattern(gesture: Gesture, spec: PatternSpec) -> Pattern:
+    """The fixed-length sensorimotor pattern of ``gesture`` (§4.2)."""
+    samples = gesture.samples[:: spec.stride]
+    if samples[-1] is not gesture.samples[-1]:
+        samples = samples + [gesture.samples[-1]]
+    t = np.array([s.t for s in samples])
+    dt = np.diff(t) if len(t) > 1 else np.zeros(0)
+    motor = np.vstack([
+        displacement(np.array([s.command.get(j, 0.0) for s in samples]),
+                     [s.kind.get(j, "hold") for s in samples], dt)
+        for j in spec.joints
+    ])
+    motor_n, motor_scale = normalise(resample(motor, spec.samples), spec.per, spec.motor_floor)
+    parts = [motor_n]
+    if spec.flow:
+        flow = np.array([s.flow for s in samples], float).T
+        flow_n, flow_scale = normalise(resample(flow, spec.samples), spec.per, spec.flow_floor)
+        parts.append(flow_n)
+    else:
+        flow_scale = 0.0
+    vector = np.concatenate([p.ravel() for p in parts])
+    peak = max(float(np.abs(motor).max()), spec.motor_floor)
+    detail = resample(motor, spec.detail) / peak
+    return Pattern(vector=vector, motor=detail, motor_scale=peak, frames=gesture.frames,
+                   start=gesture.start, end=gesture.end,
+                   extra={"flow_scale": flow_scale, "motor_group_scale": motor_scale})

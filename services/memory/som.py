@@ -1,0 +1,296 @@
+"""The Kohonen map of sensorimotor patterns, trained at run time, and what is read off it.
+
+MiniSom keeps the codebook (seeded initialisation, best-matching unit, quantisation,
+U-matrix, topographic error); the life-long schedule is ours: MiniSom's schedules all
+decay towards zero over a fixed ``max_iteration``, which would freeze the map after a
+fixed number of gestures. Here, after ``n`` patterns,
+
+    eta(n)   = eta_floor   + (eta0   - eta_floor)   / (1 + n / tau)
+    sigma(n) = sigma_floor + (sigma0 - sigma_floor) / (1 + n / tau)
+
+so the map orders itself quickly and stays plastic (a new kind of gesture still finds
+room on it) without forgetting what it knows (the floor is small).
+
+Emergent classes are read off the map automatically: the codebook vectors of units
+that won at least one remembered pattern are clustered by average linkage, cut at the
+most clusters whose last merge is a jump (at least ``min_gap`` times the merge below
+it) and clearly above the noise (``split`` times the median quantisation error): the
+U-matrix's ridges are those jumps, neighbouring units on two sides of a ridge being
+far apart; clusters with
+fewer than ``min_members`` patterns stay unassigned; units that won nothing take the
+class of the nearest unit that did. Class numbers are kept stable across re-readings by
+matching each new cluster to the old class most of its patterns had.
+
+A new pattern is identified by its quantisation error (distance to its best-matching
+unit) and a k-nearest-neighbour membership probability: the share of its ``k`` nearest
+remembered patterns that belong to the winning class.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from minisom import MiniSom
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class SomParams(BaseModel):
+    """The map's size and schedule, and the recognition parameters."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rows: int = Field(8, ge=2, le=64)
+    cols: int = Field(8, ge=2, le=64)
+    eta0: float = Field(0.5, gt=0, le=1)
+    eta_floor: float = Field(0.05, ge=0, le=1)
+    sigma0: float = Field(3.0, gt=0)
+    sigma_floor: float = Field(0.7, gt=0)
+    tau: float = Field(20.0, gt=0, description="patterns over which the schedule halves towards its floor")
+    k: int = Field(7, ge=1, le=100, description="neighbours of the membership vote")
+    min_members: int = Field(3, ge=1)
+    max_classes: int = Field(8, ge=1, le=64)
+    min_gap: float = Field(2.0, gt=1, description="merge-height ratio that separates two classes")
+    split: float = Field(2.0, ge=0, description="classes are further apart than this × the median quantisation error")
+    novelty: float = Field(2.0, gt=0, description="novel: quantisation error above this × the members' 90th percentile")
+    max_patterns: int = Field(2000, ge=10)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Identification:
+    """How the map reads one pattern."""
+
+    winner: tuple[int, int]
+    quantisation_error: float
+    class_id: int | None
+    membership: float
+    novel: bool
+
+
+def schedule(n: int, start: float, floor: float, tau: float) -> float:
+    """The value of a decaying parameter after ``n`` patterns: towards ``floor``, never zero."""
+    return floor + (start - floor) / (1.0 + n / tau)
+
+
+def average_linkage(points: np.ndarray) -> list[tuple[int, int, float]]:
+    """Agglomerative clustering (average linkage): the merges as (a, b, height), in order.
+
+    Cluster ids: 0..n-1 are the points, n+i the i-th merge. O(n³) on the few hundred
+    units of a map, which is a few milliseconds.
+    """
+    n = len(points)
+    d = np.sqrt(((points[:, None, :] - points[None, :, :]) ** 2).sum(-1))
+    np.fill_diagonal(d, np.inf)
+    size = np.ones(n)
+    ids = list(range(n))
+    active = np.ones(n, bool)
+    merges = []
+    for step in range(n - 1):
+        masked = np.where(active[:, None] & active[None, :], d, np.inf)
+        a, b = np.unravel_index(int(np.argmin(masked)), masked.shape)
+        a, b = (a, b) if a < b else (b, a)
+        merges.append((ids[a], ids[b], float(masked[a, b])))
+        new = (d[a] * size[a] + d[b] * size[b]) / (size[a] + size[b])
+        d[a, :], d[:, a] = new, new
+        d[a, a] = np.inf
+        active[b] = False
+        size[a] += size[b]
+        ids[a] = n + step
+    return merges
+
+
+def cut(merges: list[tuple[int, int, float]], n: int, max_classes: int, min_gap: float,
+        floor: float = 0.0) -> np.ndarray:
+    """Labels of ``n`` points: the most clusters (up to ``max_classes``) whose last merge is
+    both a jump (``min_gap`` times the merge below it) and above ``floor`` (the noise scale)."""
+    if n <= 1:
+        return np.zeros(n, int)
+    heights = np.array([h for _, _, h in merges])
+    best_k = 1
+    for k in range(2, min(max_classes, n - 1) + 1):  # a cut needs a merge below it
+        upper, lower = heights[n - k], heights[n - k - 1]
+        if upper > floor and upper > min_gap * max(lower, 1e-12):
+            best_k = k
+    parent = list(range(2 * n - 1))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for step, (a, b, _) in enumerate(merges[: n - best_k]):
+        parent[find(a)] = n + step
+        parent[find(b)] = n + step
+    roots = [find(i) for i in range(n)]
+    order = {r: i for i, r in enumerate(dict.fromkeys(roots))}
+    return np.array([order[r] for r in roots])
+
+
+class SensorimotorMap:
+    """A self-organising map of patterns with remembered, class-labelled patterns."""
+
+    def __init__(self, length: int, params: SomParams | None = None) -> None:
+        self.params = p = params or SomParams()
+        self.length = length
+        self.som = MiniSom(p.rows, p.cols, length, sigma=p.sigma0, learning_rate=p.eta0,
+                           neighborhood_function="gaussian", random_seed=p.seed)
+        self.updates = 0
+        self.patterns = np.zeros((0, length))
+        self.unit_class = np.full((p.rows, p.cols), -1, int)  # -1: no class
+        self._next_class = 0
+        self._novelty = math.inf
+
+    # ---- learn --------------------------------------------------------------------
+    @property
+    def weights(self) -> np.ndarray:
+        return self.som.get_weights()
+
+    def rates(self) -> tuple[float, float]:
+        """(learning rate, neighbourhood radius) the next update will use."""
+        p = self.params
+        return (schedule(self.updates, p.eta0, p.eta_floor, p.tau),
+                schedule(self.updates, p.sigma0, p.sigma_floor, p.tau))
+
+    def learn(self, x: np.ndarray) -> None:
+        """One online Kohonen step towards ``x``, remember ``x``, and re-read the classes."""
+        x = self._check(x)
+        eta, sigma = self.rates()
+        win = self.som.winner(x)
+        g = self.som.neighborhood(win, sigma) * eta
+        w = self.som.get_weights()
+        w += g[..., None] * (x - w)
+        self.updates += 1
+        self.patterns = np.vstack([self.patterns, x])[-self.params.max_patterns:]
+        self.extract_classes()
+
+    def remember(self, x: np.ndarray) -> None:
+        """Keep ``x`` among the labelled patterns without moving the map (read-only learning)."""
+        self.patterns = np.vstack([self.patterns, self._check(x)])[-self.params.max_patterns:]
+
+    def _check(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, float).ravel()
+        if x.shape != (self.length,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"a pattern must be {self.length} finite floats, got shape {x.shape}")
+        return x
+
+    # ---- read ---------------------------------------------------------------------
+    def winners(self, data: np.ndarray) -> np.ndarray:
+        """Best-matching unit (row, col) of each row of ``data``."""
+        if len(data) == 0:
+            return np.zeros((0, 2), int)
+        w = self.weights.reshape(-1, self.length)
+        d = ((data[:, None, :] - w[None, :, :]) ** 2).sum(-1)
+        flat = np.argmin(d, axis=1)
+        return np.stack(np.unravel_index(flat, self.weights.shape[:2]), axis=1)
+
+    def quantisation_error(self, data: np.ndarray) -> float:
+        """Mean distance of patterns to their best-matching units (MiniSom's definition)."""
+        return float(self.som.quantization_error(np.atleast_2d(data)))
+
+    def u_matrix(self) -> np.ndarray:
+        """Kraaijveld, Mao & Jain's U-matrix: each unit's mean distance to its neighbours (scaled to 1)."""
+        return self.som.distance_map(scaling="mean")
+
+    def pattern_classes(self) -> np.ndarray:
+        """The class of each remembered pattern (-1: unassigned), through its winning unit."""
+        win = self.winners(self.patterns)
+        return self.unit_class[win[:, 0], win[:, 1]] if len(win) else np.zeros(0, int)
+
+    def extract_classes(self) -> None:
+        """Re-read the emergent classes from the codebook (see the module docstring)."""
+        p = self.params
+        win = self.winners(self.patterns)
+        flat = win[:, 0] * p.cols + win[:, 1]
+        hit, counts = np.unique(flat, return_counts=True)
+        old = self.pattern_classes_from(flat)
+        units = np.full(p.rows * p.cols, -1, int)
+        if len(hit) >= 1:
+            codebook = self.weights.reshape(-1, self.length)
+            errors = self._errors(win)
+            floor = p.split * float(np.median(errors))
+            labels = cut(average_linkage(codebook[hit]), len(hit), p.max_classes, p.min_gap, floor)
+            members = np.bincount(labels, weights=counts)
+            taken: set[int] = set()
+            for c in np.argsort(-members, kind="stable"):
+                if members[c] < p.min_members:
+                    continue
+                mine = np.isin(flat, hit[labels == c])
+                votes = old[mine][old[mine] >= 0]
+                ids, n = np.unique(votes, return_counts=True) if votes.size else (np.zeros(0, int), [])
+                new_id = next((int(i) for i in ids[np.argsort(-np.asarray(n), kind="stable")] if int(i) not in taken), None)
+                if new_id is None:
+                    new_id, self._next_class = self._next_class, self._next_class + 1
+                taken.add(new_id)
+                units[hit[labels == c]] = new_id
+            assigned = units[hit] >= 0
+            if assigned.any():
+                codebook_hit = codebook[hit[assigned]]
+                for u in np.flatnonzero(units < 0):
+                    if u in hit:
+                        continue
+                    nearest = np.argmin(((codebook_hit - codebook[u]) ** 2).sum(-1))
+                    units[u] = units[hit[assigned][nearest]]
+        self.unit_class = units.reshape(p.rows, p.cols)
+        self._novelty = self._threshold(win)
+
+    def _errors(self, win: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(self.patterns - self.weights[win[:, 0], win[:, 1]], axis=1)
+
+    def _threshold(self, win: np.ndarray) -> float:
+        if len(self.patterns) < max(10, self.params.k):
+            return math.inf
+        return float(self.params.novelty * np.quantile(self._errors(win), 0.9))
+
+    def pattern_classes_from(self, flat: np.ndarray) -> np.ndarray:
+        return self.unit_class.ravel()[flat] if len(flat) else np.zeros(0, int)
+
+    @property
+    def classes(self) -> list[int]:
+        return sorted(int(c) for c in np.unique(self.unit_class) if c >= 0)
+
+    def members(self, class_id: int) -> np.ndarray:
+        """Indices of the remembered patterns that belong to ``class_id``."""
+        return np.flatnonzero(self.pattern_classes() == class_id)
+
+    def identify(self, x: np.ndarray) -> Identification:
+        """Winner, quantisation error, class and k-NN membership of ``x`` (the map is not changed)."""
+        x = self._check(x)
+        r, c = (int(v) for v in self.som.winner(x))
+        qe = float(np.linalg.norm(x - self.weights[r, c]))
+        class_id: int | None = int(self.unit_class[r, c]) if self.unit_class[r, c] >= 0 else None
+        membership = 0.0
+        classes = self.pattern_classes()
+        if class_id is not None and len(self.patterns):
+            d = np.linalg.norm(self.patterns - x, axis=1)
+            nearest = np.argsort(d, kind="stable")[: self.params.k]
+            membership = float(np.mean(classes[nearest] == class_id))
+        novel = qe > self.novelty_threshold()
+        return Identification((r, c), qe, class_id, membership, novel)
+
+    def novelty_threshold(self) -> float:
+        """Quantisation error above which a pattern is novel: ``novelty`` × the 90th percentile
+        of the remembered patterns' errors (infinite until enough are known); kept current
+        by every re-reading of the classes."""
+        return self._novelty
+
+    def topographic_error(self) -> float:
+        return float(self.som.topographic_error(self.patterns)) if len(self.patterns) > 1 else math.nan
+
+    # ---- state --------------------------------------------------------------------
+    def state(self) -> dict[str, np.ndarray]:
+        return {"weights": self.weights.copy(), "patterns": self.patterns.copy(),
+                "unit_class": self.unit_class.copy(),
+                "counters": np.array([self.updates, self._next_class])}
+
+    def load(self, state: dict[str, np.ndarray]) -> None:
+        w = state["weights"]
+        if w.shape != self.weights.shape:
+            raise ValueError(f"saved map is {w.shape}, this one is {self.weights.shape}")
+        self.som.get_weights()[...] = w
+        self.patterns = np.asarray(state["patterns"], float).reshape(-1, self.length)
+        self.unit_class = np.asarray(state["unit_class"], int)
+        self.updates, self._next_class = (int(v) for v in state["counters"])
+        self._novelty = self._threshold(self.winners(self.patterns))

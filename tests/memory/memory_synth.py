@@ -1,0 +1,62 @@
+"""Synthetic gesture streams with known boundaries and labels, for the memory's tests."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from escher.services.memory.pattern import FrameSample
+
+KINDS = ("horizontal", "vertical", "circular", "depth")
+
+
+def motion(kind: str, amp: float, ph: float) -> tuple[float, float, float, float, float, float]:
+    """(tilt, vergence_left, vergence_right, flow_x, flow_y, depth_flow) of one gesture phase."""
+    s, c = math.sin(ph), math.cos(ph)
+    return {
+        "horizontal": (0.0, amp * s, amp * s, c, 0.0, 0.0),
+        "vertical": (amp * s, 0.0, 0.0, 0.0, c, 0.0),
+        "circular": (-amp * c, amp * s, amp * s, c, s, 0.0),
+        "depth": (0.0, 0.3 * amp * s, -0.3 * amp * s, 0.0, 0.0, c),
+    }[kind]
+
+
+def stream(n: int, seed: int = 0, kinds: tuple[str, ...] = KINDS, noise: float = 0.002,
+           ) -> tuple[list[FrameSample], list[tuple[int, int, str]]]:
+    """``n`` gestures of random kind, amplitude and duration between blanks.
+
+    Returns the frames and the truth: (first frame, last frame, kind) of each gesture.
+    Commands are position commands (pan held), flows in px/s.
+    """
+    rng = np.random.default_rng(seed)
+    frames: list[FrameSample] = []
+    truth = []
+    k = 0
+
+    def add(seen: bool, tilt: float, vl: float, vr: float, flow: tuple[float, float, float, float]) -> None:
+        nonlocal k
+        cmd = {"pan": 0.0, "tilt": tilt + noise * rng.normal(), "vergence_left": vl + noise * rng.normal(),
+               "vergence_right": vr + noise * rng.normal()}
+        kind = {"pan": "hold", **{j: "position" if seen else "hold" for j in ("tilt", "vergence_left", "vergence_right")}}
+        frames.append(FrameSample(frame=k, t=k / 30, seen=seen, command=cmd, kind=kind, flow=flow))
+        k += 1
+
+    for _ in range(n):
+        for _ in range(int(rng.integers(15, 30))):
+            add(False, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0, 0.0))
+        kind = kinds[int(rng.integers(len(kinds)))]
+        amp = float(rng.uniform(0.05, 0.2))
+        length = int(rng.integers(45, 75))
+        start = k
+        for i in range(length):
+            ph = 2 * math.pi * i / (length - 1)
+            tilt, vl, vr, fx, fy, fd = motion(kind, amp, ph)
+            gain = 600 * amp * 2 * math.pi / (length / 30)
+            f = (gain * (fx + 0.2 * fd), gain * fy, gain * (fx - 0.2 * fd), gain * fy)
+            f = tuple(v + 3.0 * rng.normal() for v in f)
+            add(True, tilt, vl, vr, f)
+        truth.append((start, k - 1, kind))
+    for _ in range(10):
+        add(False, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0, 0.0))
+    return frames, truth
