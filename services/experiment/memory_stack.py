@@ -2,27 +2,19 @@
 
 from __future__ import annotations
 
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
-import yaml
-
-from escher.errors import EscherError
-from escher.services import SERVICES
 
 from .memory_plan import MemoryRun
-from .stack import compose
+from .stack import compose, launch, prepare
 
 STATE = "memory.npz"
 
 
 def memory_command(mr: MemoryRun, state: Path) -> str:
-    """The memory's command line (``escher run memory`` once it is a listed service)."""
-    run = "escher run memory" if "memory" in SERVICES else f"{sys.executable} -m escher.services.memory"
-    return (f"{run} --mode {mr.memory} --seed {mr.run.scenario.seed} --lead {mr.lead}"
+    """The memory's command line."""
+    return (f"escher run memory --mode {mr.memory} --seed {mr.run.scenario.seed} --lead {mr.lead}"
             f" --threshold {mr.threshold} --state {state}")
 
 
@@ -46,30 +38,10 @@ def execute_memory(mr: MemoryRun, run_dir: Path, port: int, head: str, checkpoin
     ``resume`` is the checkpoint folder of the run to start from: its controllers'
     weights always, its memory state if the run resumes the memory.
     """
-    run_dir.mkdir(parents=True, exist_ok=True)
-    checkpoints.mkdir(parents=True, exist_ok=True)
-    for old in [*checkpoints.glob("fel-*.npz"), checkpoints / STATE]:
-        old.unlink(missing_ok=True)
-    if resume is not None:
-        for saved in resume.glob("fel-*.npz"):
-            shutil.copy2(saved, checkpoints / saved.name)
-        if mr.resume_memory_from and (resume / STATE).is_file():
-            shutil.copy2(resume / STATE, checkpoints / STATE)
-    (run_dir / "scenario.json").write_text(mr.run.scenario.model_dump_json(indent=2))
-    stack = run_dir / "stack.yaml"
-    stack.write_text(yaml.safe_dump(compose_memory(mr, run_dir, port, head, checkpoints), sort_keys=False))
-    recording = run_dir / "run.mcap"
-    recording.unlink(missing_ok=True)
-    env = {**os.environ, "ESCHER_STATE_DIR": str(run_dir / "launcher")}
-    with open(run_dir / "stack.log", "w") as log:
-        done = subprocess.run(
-            [sys.executable, "-m", "escher.cli", "up", str(stack), "--exit-code-from", "plant"],
-            env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout, check=False,
-        )
-    if done.returncode != 0 or not recording.is_file():
-        tail = (run_dir / "stack.log").read_text(errors="replace").splitlines()[-15:]
-        raise EscherError(f"run {mr.name} failed (exit {done.returncode}); see {run_dir / 'stack.log'}:\n"
-                          + "\n".join(tail))
+    prepare(checkpoints, resume)
+    prepare(checkpoints, resume if mr.resume_memory_from else None, (STATE,))
+    stack = compose_memory(mr, run_dir, port, head, checkpoints)
+    recording = launch(mr.name, stack, mr.run.scenario.model_dump_json(indent=2), run_dir, timeout)
     if mr.memory is not None and (checkpoints / STATE).is_file():
         shutil.copy2(checkpoints / STATE, run_dir / STATE)
     return recording

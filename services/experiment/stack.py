@@ -78,29 +78,43 @@ def compose(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path, fp
     return {"name": f"escher-{head}", "x-escher": {"connect": [endpoint]}, "services": services}
 
 
-def execute(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path,
-            resume: Path | None = None, timeout: float = 1800.0) -> Path:
-    """Run one stack to completion; returns the recording. Raises EscherError on failure."""
-    run_dir.mkdir(parents=True, exist_ok=True)
+def prepare(checkpoints: Path, resume: Path | None, names: tuple[str, ...] = ("fel-*.npz",)) -> None:
+    """Empty a run's checkpoint folder, then copy in the learned state it resumes from."""
     checkpoints.mkdir(parents=True, exist_ok=True)
-    for old in checkpoints.glob("fel-*.npz"):
-        old.unlink()
-    if resume is not None:
-        for saved in resume.glob("fel-*.npz"):
-            shutil.copy2(saved, checkpoints / saved.name)
-    (run_dir / "scenario.json").write_text(run.scenario.model_dump_json(indent=2))
-    stack = run_dir / "stack.yaml"
-    stack.write_text(yaml.safe_dump(compose(run, run_dir, port, head, checkpoints), sort_keys=False))
+    for pattern in names:
+        for old in checkpoints.glob(pattern):
+            old.unlink()
+        if resume is not None:
+            for saved in resume.glob(pattern):
+                shutil.copy2(saved, checkpoints / saved.name)
+
+
+def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: float = 1800.0) -> Path:
+    """Write the run's files and run its stack to completion; returns the recording.
+
+    Raises EscherError (with the end of the stack's log) if the stack fails."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "scenario.json").write_text(scenario_json)
+    path = run_dir / "stack.yaml"
+    path.write_text(yaml.safe_dump(stack, sort_keys=False))
     recording = run_dir / "run.mcap"
     recording.unlink(missing_ok=True)
     env = {**os.environ, "ESCHER_STATE_DIR": str(run_dir / "launcher")}
     with open(run_dir / "stack.log", "w") as log:
         done = subprocess.run(
-            [sys.executable, "-m", "escher.cli", "up", str(stack), "--exit-code-from", "plant"],
+            [sys.executable, "-m", "escher.cli", "up", str(path), "--exit-code-from", "plant"],
             env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout, check=False,
         )
     if done.returncode != 0 or not recording.is_file():
         tail = (run_dir / "stack.log").read_text(errors="replace").splitlines()[-15:]
-        raise EscherError(f"run {run.name} failed (exit {done.returncode}); see {run_dir / 'stack.log'}:\n"
+        raise EscherError(f"run {name} failed (exit {done.returncode}); see {run_dir / 'stack.log'}:\n"
                           + "\n".join(tail))
     return recording
+
+
+def execute(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path,
+            resume: Path | None = None, timeout: float = 1800.0) -> Path:
+    """Run one gaze run to completion; returns the recording."""
+    prepare(checkpoints, resume)
+    stack = compose(run, run_dir, port, head, checkpoints)
+    return launch(run.name, stack, run.scenario.model_dump_json(indent=2), run_dir, timeout)
