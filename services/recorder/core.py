@@ -19,7 +19,8 @@ Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
   and the recorder's config reply.
 * **Losses upstream are counted.** Zenoh drops samples under congestion before they
   reach the recorder (nothing in lockstep waits for it); a ``frame`` index that jumps
-  by more than one on a key counts the frames missing there (``gaps``), logged and
+  by more than one on a key of a per-frame stream counts the frames missing there
+  (``gaps``), logged and
   written to the close metadata, so an incomplete recording says so.
 * **Images may be decimated** (``image_every = N`` keeps frame indices divisible by N
   on Frame keys): raw 480x480 images are about 100 KB each after compression, and a
@@ -39,11 +40,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from escher.schemas.codec import decode_any
-from escher.schemas.messages import BY_SCHEMA, Frame
+from escher.schemas.messages import (
+    BY_SCHEMA, Clock, FelDiagnostics, Frame, GroundTruth, JointCommand, JointState, TargetObservation,
+)
 
 from escher.errors import ConfigError, DecodeError
 
 from .mcapio import FORMAT, McapFile, entries_for, to_ns
+
+PER_FRAME = (Clock, JointState, GroundTruth, Frame, TargetObservation, JointCommand, FelDiagnostics)
 
 RESET_S = 1.0
 DEFAULT_CHUNK = 1024 * 1024
@@ -130,7 +135,8 @@ class Recorder:
         index = getattr(message, "frame", None)
         if isinstance(index, int):
             last = self._last_frame.get(key)
-            if last is not None and index > last + 1:
+            # Only streams published once per frame can have gaps (not categories, prototypes).
+            if last is not None and index > last + 1 and isinstance(message, PER_FRAME):
                 self.gaps[key] += index - last - 1
                 self.last_gap = f"{key}: frames {last + 1}..{index - 1} never arrived"
             self._last_frame[key] = index
