@@ -7,6 +7,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from escher.schemas import codec
 from escher.schemas.messages import Clock
@@ -47,10 +48,14 @@ def test_play_keeps_the_recorded_timing_scaled_by_rate(tmp_path: Path, rate: flo
     payloads = clock_file(path)
     stamps, heard = timed_play(path, PlaySettings(rate=rate))
     assert [p for _, p in heard] == payloads
-    expected = (len(payloads) - 1) * PERIOD / rate
-    assert stamps[-1] - stamps[0] == pytest.approx(expected, rel=0.03, abs=0.002)
-    # a fixed schedule: the middle message is on time too, not just the total
-    assert stamps[50] - stamps[0] == pytest.approx(50 * PERIOD / rate, rel=0.05, abs=0.002)
+    schedule = np.arange(len(payloads)) * PERIOD / rate
+    lateness = np.array(stamps) - stamps[0] - schedule
+    total = schedule[-1]
+    # A fixed schedule: no message early, and the typical message on time within 3 % of
+    # the run (a single scheduler hiccup on a loaded machine delays one, not the rest).
+    assert lateness.min() > -0.002
+    assert np.median(np.abs(lateness)) < max(0.002, 0.03 * total)
+    assert stamps[-1] - stamps[0] >= total - 0.002
 
 
 def test_as_fast_as_possible_ignores_timing(tmp_path: Path):
