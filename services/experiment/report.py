@@ -127,6 +127,7 @@ ROWS: list[tuple[str, str, str, str, float | None, str | None]] = [
     ("saccades", "acquisition_frames_right_adaptive", "Fig 5: acquisition, adaptive eye (frames)", "3", None, None),
     ("saccades", "acquisition_frames_left_linear", "Fig 5: acquisition, linear eye (frames)", "15", None, None),
     ("coordination", "transient_s", "Fig 6: vibration transient after pan's release (s)", "a period of vibration", None, None),
+    ("coordination", "vibration_decay_last_over_first", "Fig 6: pan vibration, last 5 s / first 5 s after release", "dies out", None, None),
     ("coordination", "pan_vergence_correlation", "Fig 6: pan vs vergence velocity correlation", "conjugate (VOR-like)", None, None),
     ("table", "panoff_linear", "Fig 7: std of visual error, pan not controlled, linear (px)", "80", None, None),
     ("table", "panoff_neural", "Fig 7: … pan not controlled, neural (px)", "22", None, None),

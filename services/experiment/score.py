@@ -186,7 +186,14 @@ def coordination(data: RunData, release_s: float, window_s: float = 1.0) -> dict
     ok = ~(np.isnan(vp) | np.isnan(vv))
     corr = float(np.corrcoef(vp[ok], vv[ok])[0, 1]) if ok.sum() > 10 and np.std(vp[ok]) > 0 else math.nan
     pan_share = float(np.nanstd(vp) / (np.nanstd(vp) + np.nanstd(vv))) if ok.any() else math.nan
+    span = int(round(5.0 / data.period))
+    rel = np.flatnonzero(data.t[2:] >= release_s)
+    early = jerk[rel[:span]] if rel.size else jerk[:0]
+    late = jerk[rel[-span:]] if rel.size else jerk[:0]
+    rms = lambda x: float(np.sqrt(np.nanmean(x**2))) if x.size else math.nan  # noqa: E731
     return {"transient_s": settle_s, "vibration_floor_rad": floor, "pan_vergence_correlation": corr,
+            "vibration_first_5s_rad": rms(early), "vibration_last_5s_rad": rms(late),
+            "vibration_decay_last_over_first": rms(late) / rms(early) if rms(early) else math.nan,
             "pan_share_of_motion": pan_share, "peak_vibration_rad": float(np.nanmax(level[after])) if after.any() else math.nan}
 
 
