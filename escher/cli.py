@@ -195,6 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_view(sub)
 
+    from escher.benchmarks.cli import register as register_bench
+
+    register_bench(sub)
+
     p = sub.add_parser("demo", help="run the demo stack: it starts, exchanges messages, stops by itself")
     p.add_argument("--stack", help="stack file (default deploy/demo.yaml)")
     p.set_defaults(func=cmd_demo)

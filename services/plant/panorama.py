@@ -109,6 +109,7 @@ class PanoramaBackground:
         inside = lens.in_field(*np.meshgrid(np.arange(wid), np.arange(hgt)))
         self._mask = np.where(inside, 255, 0).astype(np.uint8)
         self._scale, self._offset = self._level_maps(rays, rows)
+        self._split_levels()
 
     @staticmethod
     def _make_atlas(tex: np.ndarray, levels: int) -> tuple[np.ndarray, list[int]]:
@@ -133,6 +134,22 @@ class PanoramaBackground:
             y += tiled.shape[0]
         return np.ascontiguousarray(np.concatenate(blocks, axis=0)), rows
 
+    def _split_levels(self) -> None:
+        """The coarsest level's scale and offset, and the box of pixels that read finer levels."""
+        s = self._scale[..., 0]
+        base = float(s.min())  # the coarsest level: the most pixels
+        self._base_scale = (base, base, 0.0, 0.0)
+        self._base_offset = (0.0, float(self._offset[..., 1][s == base][0]), 0.0, 0.0)
+        finer = np.argwhere(s != base)
+        if not len(finer):
+            self._box = None
+            return
+        (y0, x0), (y1, x1) = finer.min(axis=0), finer.max(axis=0) + 1
+        self._box = (int(y0), int(y1), int(x0), int(x1))
+        # Scales are powers of two, so the ratio to the base scale is exact.
+        self._box_ratio = np.ascontiguousarray(self._scale[y0:y1, x0:x1] / np.float32(base))
+        self._box_offset = np.ascontiguousarray(self._offset[y0:y1, x0:x1])
+
     def _level_maps(self, rays: np.ndarray, rows: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """Per-pixel scale and offset from finest-level texels to the chosen level's atlas texels."""
         theta = np.arccos(np.clip(rays[..., 2], -1.0, 1.0))
@@ -145,25 +162,40 @@ class PanoramaBackground:
         offset = np.stack([np.zeros_like(s), np.asarray(rows, np.float32)[level]], axis=-1)
         return np.ascontiguousarray(scale), np.ascontiguousarray(offset)
 
-    def _map(self, rotation: np.ndarray) -> np.ndarray:
-        """Finest-level panorama coordinates of every pixel, (height, width, 2) float32."""
+    def _frame(self, rotation: np.ndarray) -> tuple[np.ndarray, float]:
+        """The ray rotation into the azimuth-turned frame, and the column offset (see ``_map``)."""
         r = np.asarray(rotation, dtype=np.float64)
         azimuth = math.atan2(r[1, 2], r[0, 2])
         c, s = math.cos(azimuth), math.sin(azimuth)
         # Rotate into a frame turned by the eye's azimuth and negate x, y: phase() of
         # (−x', −y') is then lon − azimuth + π in [0, 2π), seam directly behind the eye.
         m = (np.array([[-c, -s, 0.0], [s, -c, 0.0], [0.0, 0.0, 1.0]]) @ r).astype(np.float32)
-        sx, sy = self._w0 / TWO_PI, self._h0 / math.pi
         # Column in the half-turn-shifted tiling: (lon + π)·sx − 0.5 − w0/2, plus w0 to stay ≥ 0.
-        x_off = azimuth * sx - 0.5 + self._w0 / 2.0
-        if self.config.map_step > 1:
-            lon, colat = self._angles(self._rays_coarse, m)
-            jumps = max(np.abs(np.diff(lon, axis=0)).max(initial=0.0), np.abs(np.diff(lon, axis=1)).max(initial=0.0))
-            if jumps < math.pi:
-                coarse = cv2.merge([lon * sx + x_off, colat * sy - 0.5])
-                return cv2.resize(coarse, (self.lens.width, self.lens.height), interpolation=cv2.INTER_LINEAR)
+        x_off = azimuth * (self._w0 / TWO_PI) - 0.5 + self._w0 / 2.0
+        return m, x_off
+
+    def _coarse(self, rotation: np.ndarray) -> np.ndarray | None:
+        """Finest-level coordinates on the coarse grid, or None if the seam is in view there."""
+        if self.config.map_step <= 1:
+            return None
+        m, x_off = self._frame(rotation)
+        lon, colat = self._angles(self._rays_coarse, m)
+        jumps = max(np.abs(np.diff(lon, axis=0)).max(initial=0.0), np.abs(np.diff(lon, axis=1)).max(initial=0.0))
+        if jumps >= math.pi:
+            return None
+        return cv2.merge([lon * (self._w0 / TWO_PI) + x_off, colat * (self._h0 / math.pi) - 0.5])
+
+    def _exact(self, rotation: np.ndarray) -> np.ndarray:
+        m, x_off = self._frame(rotation)
         lon, colat = self._angles(self._rays_full, m)
-        return cv2.merge([lon * sx + x_off, colat * sy - 0.5])
+        return cv2.merge([lon * (self._w0 / TWO_PI) + x_off, colat * (self._h0 / math.pi) - 0.5])
+
+    def _map(self, rotation: np.ndarray) -> np.ndarray:
+        """Finest-level panorama coordinates of every pixel, (height, width, 2) float32."""
+        coarse = self._coarse(rotation)
+        if coarse is None:
+            return self._exact(rotation)
+        return cv2.resize(coarse, (self.lens.width, self.lens.height), interpolation=cv2.INTER_LINEAR)
 
     @staticmethod
     def _angles(rays: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -172,10 +204,33 @@ class PanoramaBackground:
         return lon, cv2.phase(z, rho)
 
     def map(self, rotation: np.ndarray) -> np.ndarray:
-        """The ``cv2.remap`` map (height, width, 2) float32 into the mip atlas for ``rotation``."""
-        xy = self._map(rotation)
-        cv2.multiply(xy, self._scale, dst=xy)
-        cv2.add(xy, self._offset, dst=xy)
+        """The ``cv2.remap`` map (height, width, 2) float32 into the mip atlas for ``rotation``.
+
+        Each pixel's finest-level coordinates times its level's scale plus its level's
+        offset. Most pixels (the periphery, and the corners outside the image circle) read
+        the coarsest level used, so the coarse grid is scaled by that level's 2^−l before
+        upsampling (a power of two: exact, and exactly what scaling after bilinear
+        upsampling gives), those pixels need only a constant offset, and the per-pixel
+        scale and offset run over the central box of finer levels alone. Bit for bit the
+        same map as scaling every pixel, at about half the cost.
+        """
+        coarse = self._coarse(rotation)
+        if coarse is None:
+            xy = self._exact(rotation)
+            cv2.multiply(xy, self._scale, dst=xy)
+            cv2.add(xy, self._offset, dst=xy)
+            return xy
+        cv2.multiply(coarse, self._base_scale, dst=coarse)
+        xy = cv2.resize(coarse, (self.lens.width, self.lens.height), interpolation=cv2.INTER_LINEAR)
+        if self._box is None:
+            cv2.add(xy, self._base_offset, dst=xy)
+            return xy
+        y0, y1, x0, x1 = self._box
+        inner = np.ascontiguousarray(xy[y0:y1, x0:x1])
+        cv2.add(xy, self._base_offset, dst=xy)
+        cv2.multiply(inner, self._box_ratio, dst=inner)
+        cv2.add(inner, self._box_offset, dst=inner)
+        xy[y0:y1, x0:x1] = inner
         return xy
 
     def render(self, rotation: np.ndarray) -> np.ndarray:

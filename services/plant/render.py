@@ -89,11 +89,14 @@ class Renderer:
         if not bool(visible):
             return
         u, v = float(u), float(v)
-        theta = math.atan2(math.hypot(d[0], d[1]), d[2])
-        rho = math.asin(target.radius / dist) if target.radius > 0 else 0.0
-        a_rad = float(self.lens.resolution(theta)) * rho
-        a_tan = float(self.lens.tangential_resolution(theta)) * rho
-        extent = max(a_rad, a_tan)
+        if target.radius > 0:
+            theta = math.atan2(math.hypot(d[0], d[1]), d[2])
+            rho = math.asin(target.radius / dist)
+            a_rad = float(self.lens.resolution(theta)) * rho
+            a_tan = float(self.lens.tangential_resolution(theta)) * rho
+            extent = max(a_rad, a_tan)
+        else:  # a point light has no extent (and the lens calls cost more than the spot)
+            rho = extent = 0.0
         if extent < self.config.point_radius_px:
             sigma = math.hypot(self.config.psf_sigma_px, extent / 2.0)
             half = int(math.ceil(4.0 * sigma))
