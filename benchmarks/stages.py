@@ -148,7 +148,7 @@ def plant_frame(frames: int) -> dict[str, float]:
             t0 = clock()
             cap = core.capture(0.0)
             t1 = clock()
-            for msg in (cap.clock, cap.joints, cap.truth, *cap.frames.values()):
+            for msg in (cap.clock, cap.joints, core.truth(), *cap.frames.values()):
                 if msg is not None:
                     codec.encode(msg)
             t2 = clock()
@@ -193,7 +193,7 @@ def profile(frames: int, top: int = 12) -> dict[str, object]:
         prof.enable()
         for _ in range(frames):
             cap = core.capture(0.0)
-            for msg in (cap.clock, cap.joints, cap.truth, *cap.frames.values()):
+            for msg in (cap.clock, cap.joints, core.truth(), *cap.frames.values()):
                 codec.encode(msg)
             k = cap.clock.frame
             for j in JOINTS:

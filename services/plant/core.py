@@ -50,7 +50,6 @@ class Capture(BaseModel):
 
     clock: Clock
     joints: JointState
-    truth: GroundTruth | None
     frames: dict[str, Frame]
 
 
@@ -97,11 +96,15 @@ class PlantCore:
         capture = Capture(
             clock=Clock(t=t, frame=k, clock=self.settings.clock, period=self.period, wall=wall),
             joints=JointState(t=t, frame=k, joints=readings),
-            truth=self.driver.truth(k),
             frames=frames,
         )
         self.frame = k + 1
         return capture
+
+    def truth(self) -> GroundTruth | None:
+        """Ground truth of the frame captured last (the driver has not moved since); computed
+        apart from :meth:`capture` so the frames can go out before it."""
+        return self.driver.truth(self.frame - 1)
 
     def submit(self, command: JointCommand, now: float | None = None) -> bool:
         """Schedule a command. Lockstep: at its frame's time + delay; realtime: at ``now`` + delay.

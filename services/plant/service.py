@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import time
+
+import cv2
 from pathlib import Path
 
 from escher.errors import ConfigError
@@ -37,6 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--participants", type=int, default=0,
                         help="lockstep: joints whose controllers must be up before the first frame")
     parser.add_argument("--startup-timeout", type=float, default=30.0)
+    parser.add_argument("--cv-threads", type=int, default=1,
+                        help="OpenCV threads for image formation (default 1: the other core serves vision)")
     bound = parser.add_mutually_exclusive_group()
     bound.add_argument("--frames", type=int, help="stop after this many frames")
     bound.add_argument("--duration", type=float, help="stop after this many simulated seconds")
@@ -68,19 +72,23 @@ class _Publishers:
         # In realtime a late frame is worth less than the next one: frames may drop.
         self.cameras = {eye: node.publisher(keys.camera(eye), Frame, droppable=realtime) for eye in EYES}
 
-    def publish(self, capture: Capture) -> None:
+    def publish(self, capture: Capture, core: PlantCore) -> None:
+        """Clock, joints and frames first (vision and controllers wait for them), then the
+        ground truth, which only the scorer and the oracle read."""
         self.clock.put(capture.clock)
         self.joints.put(capture.joints)
-        if capture.truth is not None:
-            self.truth.put(capture.truth)
         for eye, frame in capture.frames.items():
             self.cameras[eye].put(frame)
+        truth = core.truth()
+        if truth is not None:
+            self.truth.put(truth)
 
 
 def run(node: Node, args: argparse.Namespace) -> int:
     settings = PlantSettings(clock=args.clock, frame_rate_hz=args.fps, delay_s=args.delay,
                              answer_timeout_s=args.answer_timeout)
     scenario = scenario_from_args(args)
+    cv2.setNumThreads(max(0, args.cv_threads))
     driver = SimDriver(scenario)
     core = PlantCore(driver, settings)
     try:
@@ -150,7 +158,7 @@ def _lockstep(node: Node, core: PlantCore, pubs: _Publishers, barrier: Barrier, 
         if node.stopping:
             break
         barrier.open(k)
-        pubs.publish(core.capture(time.time()))
+        pubs.publish(core.capture(time.time()), core)
     # Let the last frames be answered, so that every published frame has its commands.
     barrier.wait(core.frame - 1, core.settings.answer_timeout_s)
 
@@ -173,5 +181,5 @@ def _realtime(node: Node, core: PlantCore, pubs: _Publishers, last: int | None) 
         now = time.monotonic()
         if now - due > core.period / 2:
             late += 1
-        pubs.publish(core.capture(time.time()))
+        pubs.publish(core.capture(time.time()), core)
     return late
