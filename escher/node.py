@@ -21,7 +21,7 @@ import signal
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Generic, TypeVar
 
 from escher.bus import Bus, PendingQuery
@@ -96,6 +96,19 @@ class _Latest:
     message: Any = None
     key: str = ""
     pending: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def offer(self, message: Any, key: str) -> bool:
+        """Keep ``message`` as the newest; True if the slot must be queued (it was empty)."""
+        with self.lock:
+            self.message, self.key = message, key
+            queue_it, self.pending = not self.pending, True
+            return queue_it
+
+    def take(self) -> tuple[Any, str]:
+        with self.lock:
+            self.pending = False
+            return self.message, self.key
 
 
 _WAKE = object()
@@ -162,9 +175,7 @@ class Node:
             if slot is None:
                 self._inbox.put(_Delivery(handler, message, key))
                 return
-            slot.message, slot.key = message, key
-            if not slot.pending:
-                slot.pending = True
+            if slot.offer(message, key):
                 self._inbox.put(slot)
 
         self._handles.append(self.bus.subscribe(keyexpr, on_sample))
@@ -252,8 +263,7 @@ class Node:
         if item is _WAKE:
             return False
         if isinstance(item, _Latest):
-            item.pending = False
-            message, key = item.message, item.key
+            message, key = item.take()
             self._deliver(item.handler, message, key)
         elif isinstance(item, _Delivery):
             self._deliver(item.handler, item.message, item.key)
