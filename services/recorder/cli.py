@@ -2,8 +2,7 @@
 
 :func:`register` adds the four sub-commands to the ``escher`` parser; each handler
 returns an exit code and raises :class:`escher.errors.EscherError` with one line for
-bad input (the caller prints it and exits 2). ``python -m escher.services.recorder``
-runs the same commands without the top-level ``escher`` entry point.
+bad input (the caller prints it and exits 2).
 """
 
 from __future__ import annotations
@@ -140,17 +139,3 @@ def register(subparsers: Any) -> None:
     p.add_argument("--csv", action="store_true", required=True, help="CSV output (the only format)")
     p.add_argument("-o", "--output", metavar="OUT", help="output file (default stdout)")
     p.set_defaults(func=cmd_export)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run one of the sub-commands (``python -m escher.services.recorder COMMAND ...``)."""
-    parser = argparse.ArgumentParser(prog="escher", description="escher recordings")
-    register(parser.add_subparsers(dest="command", metavar="COMMAND", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except EscherError as exc:
-        print(f"escher {args.command}: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130

@@ -96,7 +96,7 @@ def make_sample(out: Path = DEFAULT_OUT, *, frames: int = 90, seed: int = 1, hea
         bus = ZenohBus.open(ZenohSettings(connect=[endpoint]))
         _wait_token(bus, f"escher/{head}/alive/router")
         recorder = subprocess.Popen(
-            [sys.executable, "-m", "escher.services.recorder", "record", "-o", str(tmp),
+            [sys.executable, "-m", "escher.cli", "record", "-o", str(tmp),
              "--epoch", str(EPOCH_S), "--name", RECORDER,
              "--image-every", str(image_every), f"escher/{head}/**"], **spawn)
         procs.append(recorder)

@@ -7,9 +7,9 @@ exit code and raises :class:`escher.errors.EscherError` with one line for bad in
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
+from escher.argtypes import positive_float
 from escher.errors import EscherError
 
 DESCRIPTION = """\
@@ -19,16 +19,6 @@ controller's dominance. Live in the Foxglove app through a WebSocket server on
 loopback (Open connection > Foxglove WebSocket > ws://127.0.0.1:8765; topics
 /view/camera/<eye>, /view/error/<eye>, /view/dominance/<joint>), and with --png DIR
 as view_cameras.png and view_plots.png, rewritten every --every seconds or once."""
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
 
 
 def _port(text: str) -> int:
@@ -50,16 +40,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                       help="address the WebSocket server binds (default 127.0.0.1: this machine only)")
     live.add_argument("--port", type=_port, default=8765, help="WebSocket port (default 8765; 0 = any free port)")
     live.add_argument("--no-server", action="store_true", help="no Foxglove server (PNG only)")
-    live.add_argument("--image-rate", type=_positive, default=10.0, metavar="HZ",
+    live.add_argument("--image-rate", type=positive_float, default=10.0, metavar="HZ",
                       help="most camera images a second sent to Foxglove (default 10)")
     png = p.add_argument_group("PNG")
     png.add_argument("--png", type=Path, metavar="DIR", help="write view_cameras.png and view_plots.png into DIR")
-    png.add_argument("--every", type=_positive, default=1.0, metavar="S", help="rewrite the PNGs every S s (default 1)")
+    png.add_argument("--every", type=positive_float, default=1.0, metavar="S", help="rewrite the PNGs every S s (default 1)")
     png.add_argument("--once", action="store_true",
                      help="write the PNGs once both eyes have a frame and an observation, then exit")
-    p.add_argument("--window", type=_positive, default=10.0, metavar="S",
+    p.add_argument("--window", type=positive_float, default=10.0, metavar="S",
                    help="seconds of simulated time in the plots (default 10)")
-    p.add_argument("--duration", type=_positive, metavar="S",
+    p.add_argument("--duration", type=positive_float, metavar="S",
                    help="stop after S s (with --once: give up after S s, default 15)")
     add_common_arguments(p)
 
@@ -119,18 +109,3 @@ def cmd_view(args: argparse.Namespace) -> int:
           f"{stats.diagnostics} diagnostics; {stats.images_published} images sent, "
           f"{stats.png_writes} PNG writes", flush=True)
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m escher.services.view [flags]``: the same command without ``escher``."""
-    parser = argparse.ArgumentParser(prog="escher view", description=DESCRIPTION,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return cmd_view(args)
-    except EscherError as exc:
-        print(f"escher view: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130

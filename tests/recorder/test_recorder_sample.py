@@ -10,7 +10,7 @@ import pytest
 from escher.schemas import codec
 from escher.schemas.export import json_schema
 from escher.schemas.messages import BY_SCHEMA, Clock
-from escher.services.recorder.cli import main
+from escher.cli import main
 from escher.services.recorder.info import info
 from escher.services.recorder.read import Report, read_messages
 from escher.services.recorder.sample import make_sample

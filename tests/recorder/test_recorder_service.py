@@ -28,7 +28,7 @@ from escher.node import Node, query_config
 
 
 def recorder_command(*args: str) -> list[str]:
-    return [sys.executable, "-m", "escher.services.recorder", *args]
+    return [sys.executable, "-m", "escher.cli", *args]
 
 
 def service_args(*argv: str) -> argparse.Namespace:

@@ -113,7 +113,7 @@ def _publish_forever(router: Router, stop: threading.Event) -> threading.Thread:
 
 def _view(router: Router, *args: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "escher.services.view", "--head", router.head,
+        [sys.executable, "-m", "escher.cli", "view", "--head", router.head,
          "--connect", router.endpoint, *args],
         env=router.env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
     )
