@@ -77,6 +77,7 @@ class FelParams(BaseModel):
     recentre_after_frames: int = Field(
         60, ge=0, description="target unseen this long: drift back towards rest (0 = never)")
     recentre_rate: float = Field(0.05, ge=0, le=1, description="share of the way back to rest per frame")
+    efference_copy: bool = Field(True, description="feed the network the last two commands sent")
     seed: int = 0
 
 
@@ -169,8 +170,8 @@ class FelController:
 
     # ---- the step ---------------------------------------------------------------------
     def _features(self, x: JointInput) -> np.ndarray:
-        return np.array([x.error[0], x.error[1], x.flow[0], x.flow[1], x.q, x.qdot,
-                         self._sent[0], self._sent[1]])
+        sent = (self._sent[0], self._sent[1]) if self.params.efference_copy else (0.0, 0.0)
+        return np.array([x.error[0], x.error[1], x.flow[0], x.flow[1], x.q, x.qdot, *sent])
 
     def reflex(self, x: JointInput) -> tuple[float, float]:
         """(signal, u_fb): the joint's visual signal and the reflex command for it."""

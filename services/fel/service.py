@@ -33,9 +33,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gain", type=float, help="reflex gain, rad per px (default 3e-4)")
     parser.add_argument("--learning-rate", type=float, help="default 0.02")
     parser.add_argument("--hidden", type=int, help="hidden units (default 12)")
+    parser.add_argument("--weight-decay", type=float, help="default 1e-5")
     parser.add_argument("--delay-frames", type=int, help="loop delay in frames (default 2)")
     parser.add_argument("--schedule", type=_schedule, default=[], metavar="MODE@FRAME[,...]",
                         help="mode changes at given frames, e.g. adaptive@600 (freeze, then release)")
+    parser.add_argument("--efference-copy", action=argparse.BooleanOptionalAction, default=None,
+                        help="feed the network its last two commands (default on)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", metavar="FILE",
                         help="weights file (default .escher/checkpoints/<head>/fel-<joint>.npz; 'none' disables)")
@@ -59,7 +62,7 @@ def service_name(args: argparse.Namespace) -> str:
 
 def params_from_args(args: argparse.Namespace) -> FelParams:
     values: dict[str, object] = {"joint": args.joint, "control": args.control, "seed": args.seed}
-    for name in ("gain", "learning_rate", "hidden", "delay_frames"):
+    for name in ("gain", "learning_rate", "hidden", "weight_decay", "delay_frames", "efference_copy"):
         if getattr(args, name) is not None:
             values[name] = getattr(args, name)
     return FelParams(**values)

@@ -94,3 +94,15 @@ def test_restart_restores_the_checkpoint(tmp_path):
     finally:
         second.request_stop()
         thread.join(5)
+
+
+def test_flags_reach_the_controller_parameters(tmp_path):
+    args = args_for("pan", tmp_path)
+    assert fel_service.params_from_args(args).efference_copy is True
+    parser = argparse.ArgumentParser()
+    fel_service.add_arguments(parser)
+    args = parser.parse_args(["--joint", "pan", "--no-efference-copy", "--weight-decay", "1e-3",
+                              "--schedule", "held@0,adaptive@30"])
+    params = fel_service.params_from_args(args)
+    assert params.efference_copy is False and params.weight_decay == 1e-3
+    assert args.schedule == [(0, "held"), (30, "adaptive")]
