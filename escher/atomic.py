@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
@@ -29,7 +29,7 @@ def atomic_writer(path: Path) -> Iterator[BinaryIO]:
         raise
 
 
-def write_atomic(path: Path, write: Callable[[BinaryIO], None]) -> None:
-    """``write(f)`` into a temporary file, then rename it over ``path``."""
+def write_bytes(path: Path, data: bytes) -> None:
+    """Replace ``path`` with ``data`` in one rename (a viewer never sees half a file)."""
     with atomic_writer(path) as f:
-        write(f)
+        f.write(data)

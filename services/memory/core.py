@@ -21,14 +21,13 @@ categorise and reproduce), ``full`` (both).
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from escher.atomic import atomic_writer
 from escher.schemas.messages import Category, Prototype
 
 from .pattern import Gesture, Pattern, PatternSpec, Segmenter, build_pattern, resample
@@ -180,23 +179,13 @@ class MemoryCore:
     # ---- persistence ----------------------------------------------------------------
     def save(self, path: Path) -> None:
         """Write the map and the labelled patterns atomically (a crash never leaves half a file)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         meta = {"params": self.params.model_dump(mode="json"), "mode": self.mode, "gestures": self.gestures,
                 "reproduced": self.reproduced, "skipped": self.skipped,
                 "frames": [m.frames for m in self.motor], "scales": [m.scale for m in self.motor],
                 "spans": [[m.start, m.end] for m in self.motor]}
         shapes = np.array([m.shape for m in self.motor]) if self.motor else np.zeros((0, len(self.params.joints), self.spec.detail))
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, meta=np.array(json.dumps(meta)), shapes=shapes, **self.map.state())
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_writer(Path(path)) as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), shapes=shapes, **self.map.state())
 
     def restore(self, path: Path) -> None:
         """Load a state written by :meth:`save` for the same pattern layout and map size."""

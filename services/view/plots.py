@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import io
 import logging
-import os
-import tempfile
 import threading
 from pathlib import Path
 
 import cv2
 import numpy as np
+from escher.atomic import write_bytes
 from escher.schemas.messages import EYES, JOINTS
 
 from .core import History, ViewCore, dominance_series, error_series
@@ -77,24 +76,12 @@ def encode_png(rgb: np.ndarray) -> bytes:
     return data.tobytes()
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Replace ``path`` with ``data`` in one rename, so a viewer never sees half a file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_panels(cameras: np.ndarray, history: History, directory: Path) -> list[Path]:
     """Write the camera panel and the plotted history as :data:`CAMERAS_PNG` and :data:`PLOTS_PNG`."""
     directory.mkdir(parents=True, exist_ok=True)
     cam_path, plot_path = directory / CAMERAS_PNG, directory / PLOTS_PNG
-    write_atomic(cam_path, encode_png(cameras))
-    write_atomic(plot_path, plot_history(history))
+    write_bytes(cam_path, encode_png(cameras))
+    write_bytes(plot_path, plot_history(history))
     return [cam_path, plot_path]
 
 
