@@ -40,7 +40,14 @@ def _guard(func: Handler) -> Handler:
 
 
 def _load(args: argparse.Namespace) -> Stack:
-    stack = load_stack(args.file, project=args.project_name)
+    if getattr(args, "router", None):
+        # The file reads the router's address as ${ESCHER_ROUTER}; children inherit it.
+        proto, sep, addr = args.router.partition("/")
+        if not (proto and sep and addr):
+            raise EscherError(f"--router {args.router!r}: expected PROTOCOL/ADDRESS:PORT, "
+                              "for example tcp/192.168.1.10:7447")
+        os.environ["ESCHER_ROUTER"] = args.router
+    stack = load_stack(args.file, project=args.project_name, host=args.host)
     for note in stack.warnings:
         sys.stderr.write(f"escher: warning: {note}\n")
     return stack
@@ -75,6 +82,8 @@ def _detach(args: argparse.Namespace, stack: Stack, paths: StatePaths) -> int:
     read_fd, write_fd = os.pipe()
     argv = [sys.executable, "-m", "escher.launch", "up", str(stack.path),
             "--ready-fd", str(write_fd), "-p", stack.name]
+    if stack.host is not None:
+        argv += ["--host", stack.host]
     for flag, value in (("--timeout", args.timeout), ("--wait-timeout", args.wait_timeout)):
         if value is not None:
             argv += [flag, str(value)]
@@ -113,7 +122,7 @@ def _target(args: argparse.Namespace, positionals: list[str]) -> tuple[StatePath
     if positionals and (positionals[0].endswith((".yaml", ".yml")) or
                         Path(positionals[0]).is_file()):
         file, positionals = positionals[0], positionals[1:]
-    return resolve_paths(file, args.project_name), positionals
+    return resolve_paths(file, args.project_name, args.host), positionals
 
 
 def cmd_down(args: argparse.Namespace) -> int:
@@ -141,6 +150,9 @@ def cmd_logs(args: argparse.Namespace) -> int:
 def _project_arg(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-p", "--project-name", metavar="PROJECT",
                         help="project name (default: the file's top-level name)")
+    parser.add_argument("--host", metavar="NAME",
+                        help="this machine's host name in a multi-host stack: only the "
+                        "services with x-escher.host NAME run here")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -165,6 +177,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                     "x-escher.health_timeout, 30 s)")
     up.add_argument("--profile", action="append", metavar="NAME",
                     help="enable services of this profile (repeatable)")
+    up.add_argument("--router", metavar="ENDPOINT",
+                    help="the stack's router, for example tcp/192.168.1.10:7447 (sets "
+                    "ESCHER_ROUTER, which multi-host stack files read)")
     up.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)
     up.set_defaults(func=_guard(cmd_up))
 

@@ -25,12 +25,14 @@ from escher.launch.state import (ServiceRecord, StackState, StatePaths, group_me
 DEFAULT_FILES = ("compose.yaml", "compose.yml", "docker-compose.yaml", "docker-compose.yml")
 
 
-def resolve_paths(file: str | None, project: str | None) -> StatePaths:
-    """The state dir of the stack named by a file, a project name, or the current folder."""
+def resolve_paths(file: str | None, project: str | None, host: str | None = None) -> StatePaths:
+    """The state dir of the stack named by a file, a project name, or the current folder
+    (with ``host``: that host's share of a multi-host stack)."""
     if file is not None:
-        return StatePaths(load_stack(file, project=project).state_dir())
+        return StatePaths(load_stack(file, project=project, host=host).state_dir())
     if project is not None:
-        return StatePaths(state_dir_for(normalize_project_name(project)))
+        name = project if host is None else f"{project}-{host}"
+        return StatePaths(state_dir_for(normalize_project_name(name)))
     for name in DEFAULT_FILES:
         if Path(name).is_file():
             return StatePaths(load_stack(name).state_dir())

@@ -49,9 +49,10 @@ class LivelinessWatcher:
     fails cleanly if it never comes.
     """
 
-    def __init__(self, settings: ZenohSettings, post: Post, open_timeout: float) -> None:
+    def __init__(self, settings: ZenohSettings, post: Post, open_timeout: float | None) -> None:
         retry = {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5}
-        extra = {**settings.extra, "connect/timeout_ms": int(open_timeout * 1000),
+        wait_ms = -1 if open_timeout is None else int(open_timeout * 1000)  # -1: no limit
+        extra = {**settings.extra, "connect/timeout_ms": wait_ms,
                  "connect/retry": retry}
         self._settings = settings.model_copy(update={"mode": "client", "extra": extra})
         self._post = post

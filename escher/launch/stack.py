@@ -118,6 +118,9 @@ class ServiceExtension(_Strict):
     """A service's ``x-escher`` block."""
 
     liveliness: str | None = None
+    # The machine this service runs on, for a stack spread over several hosts: `escher up
+    # FILE --host NAME` starts only the services placed on NAME. None: any single host.
+    host: str | None = Field(default=None, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
     backoff_seconds: float = Field(default=1.0, gt=0)
     backoff_max_seconds: float = Field(default=10.0, gt=0)
     max_restarts: int | None = Field(default=5, ge=0)  # None: no limit
@@ -133,6 +136,9 @@ class StackExtension(_Strict):
     """The top-level ``x-escher`` block."""
 
     connect: list[str] | None = None
+    # The launcher's own Zenoh config (relative to the file), for a router that wants
+    # credentials: the launcher watches liveliness tokens through it.
+    zenoh_config: str | None = None
     state_dir: str | None = None
     health_timeout: float = 30.0
     name: str | None = None
@@ -210,6 +216,17 @@ class Stack(_Strict):
     x: StackExtension = Field(default_factory=StackExtension)
     env: dict[str, str] = Field(default_factory=dict, repr=False)  # interpolation values
     warnings: list[str] = Field(default_factory=list)  # e.g. unset variables, for the CLI
+    host: str | None = None  # `up --host NAME`: this launcher runs NAME's services only
+
+    @property
+    def hosts(self) -> list[str]:
+        """The host names services are placed on, sorted."""
+        return sorted({s.x.host for s in self.services.values() if s.x.host is not None})
+
+    def runs_here(self, name: str) -> bool:
+        """Does this launcher start ``name``? All services without ``--host``; with it, the
+        services placed on that host (an unplaced service then runs on no host)."""
+        return self.host is None or self.services[name].x.host == self.host
 
     def state_dir(self, environ: Mapping[str, str] | None = None) -> Path:
         """``$ESCHER_STATE_DIR`` or ``x-escher.state_dir`` or ``./.escher``, then the project."""
@@ -306,8 +323,13 @@ def _describe(exc: ValidationError, service: str | None) -> str:
 
 
 def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
-               project: str | None = None) -> Stack:
-    """Read, interpolate and validate a stack file; every problem is a :class:`StackError`."""
+               project: str | None = None, host: str | None = None) -> Stack:
+    """Read, interpolate and validate a stack file; every problem is a :class:`StackError`.
+
+    With ``host``, the stack is that host's share of a multi-host file: its project (and so
+    its state dir) is ``<name>-<host>``, so two hosts' launchers never share state, even
+    on one machine.
+    """
     path = Path(path).resolve()
     environ = dict(os.environ if environ is None else environ)
     try:
@@ -342,7 +364,15 @@ def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
     except ValidationError as exc:
         raise StackError(f"{path}: x-escher.{_describe(exc, None)}") from exc
     name = project or data.get("name") or ext.name or path.parent.name
+    if host is not None:
+        placed = sorted({s.x.host for s in services.values() if s.x.host is not None})
+        if host not in placed:
+            where = (f"hosts in this file: {', '.join(placed)}" if placed else
+                     "no service has an x-escher.host")
+            raise StackError(f"{path}: no service is placed on host {host!r} ({where})")
+        if project is None:
+            name = f"{name}-{host}"
     stack = Stack(name=normalize_project_name(str(name)), path=path, project_dir=path.parent,
-                  services=services, x=ext, env=env, warnings=notes)
+                  services=services, x=ext, env=env, warnings=notes, host=host)
     start_order(stack.services)  # validates references and refuses cycles
     return stack

@@ -77,14 +77,45 @@ class _Unit:
 
 def selected_services(stack: Stack, opts: UpOptions) -> list[str]:
     """The services ``up`` runs, in start order: the named ones (or all whose profiles are
-    active) plus their dependencies."""
+    active) plus their dependencies, less those placed on another host."""
     if opts.services:
-        return closure(stack.services, opts.services)
-    active = set(opts.profiles) | set(filter(None, os.environ.get("COMPOSE_PROFILES", "")
-                                             .split(",")))
-    chosen = [n for n, s in stack.services.items()
-              if not s.profiles or "*" in active or active & set(s.profiles)]
-    return closure(stack.services, chosen)
+        for name in opts.services:
+            if name in stack.services and not stack.runs_here(name):
+                raise StackError(f"service {name!r} is placed on host "
+                                 f"{stack.services[name].x.host!r}, not {stack.host!r}")
+        wanted = closure(stack.services, opts.services)
+    else:
+        active = set(opts.profiles) | set(filter(None, os.environ.get("COMPOSE_PROFILES", "")
+                                                 .split(",")))
+        chosen = [n for n, s in stack.services.items()
+                  if stack.runs_here(n) and
+                  (not s.profiles or "*" in active or active & set(s.profiles))]
+        wanted = closure(stack.services, chosen)
+    return [n for n in wanted if stack.runs_here(n)]
+
+
+def remote_dependencies(stack: Stack, names: list[str]) -> dict[str, str]:
+    """Dependencies of ``names`` that run on another host: name -> their liveliness key.
+
+    This host cannot start or stop them, only see them: through their liveliness tokens,
+    which cross the Zenoh network like any other key. So each must have one, and none may
+    be a one-shot step (its exit code never reaches this host).
+    """
+    remote: dict[str, str] = {}
+    for name in names:
+        for dep, spec in stack.services[name].depends_on.items():
+            if dep in names:
+                continue
+            other = stack.services[dep]
+            where = f"service {name!r} depends on {dep!r}, which runs on host {other.x.host!r}"
+            if spec.condition == "service_completed_successfully":
+                raise StackError(f"{where}: a launcher cannot see another host's exit codes, "
+                                 "so service_completed_successfully cannot cross hosts")
+            if other.x.liveliness is None:
+                raise StackError(f"{where} and has no x-escher.liveliness: give it one, so "
+                                 "this host can see it start")
+            remote[dep] = other.x.liveliness
+    return remote
 
 
 class Supervisor:
@@ -100,9 +131,13 @@ class Supervisor:
         self.state = StackState(project=stack.name, file=str(stack.path),
                                 launcher_pid=os.getpid())
         self.units = {n: _Unit(stack.services[n], ServiceRecord()) for n in self.names}
+        # Dependencies on other hosts: seen (True) once their liveliness token is present.
+        self.remote = {n: False for n in remote_dependencies(stack, self.names)}
         for name, unit in self.units.items():
             self.state.services[name] = unit.record
             for dep, spec in unit.service.depends_on.items():
+                if dep in self.remote:
+                    continue
                 if spec.condition == "service_healthy" and not stack.services[dep].has_health:
                     raise StackError(f"service {name!r} waits for {dep!r} to be healthy, but "
                                      f"{dep!r} has no healthcheck (give it x-escher.liveliness "
@@ -122,6 +157,7 @@ class Supervisor:
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         self.paths.write(self.state)
         try:
+            self._watch_remote()
             while self.result is None:
                 self._start_ready()
                 self._check_ready()
@@ -185,6 +221,10 @@ class Supervisor:
     def _blocked(self, name: str) -> str | None:
         """None if ``name`` may start now; "" to wait; a message if it never can."""
         for dep, spec in self.units[name].service.depends_on.items():
+            if dep in self.remote:
+                if not self.remote[dep]:
+                    return ""  # another host's: wait for it, however long that host takes
+                continue
             other = self.units[dep]
             gone = other.final
             if spec.condition == "service_started":
@@ -225,17 +265,38 @@ class Supervisor:
             self._watch_health(unit, env, timeout)
         self._save()
 
+    def _watcher(self, timeout: float) -> LivelinessWatcher | None:
+        if self.liveliness is None:
+            x = self.stack.x
+            config = None if x.zenoh_config is None else self.stack.project_dir / x.zenoh_config
+            try:
+                settings = ZenohSettings.from_env(connect=x.connect, config_file=config)
+            except ConfigError as exc:
+                self._fail(str(exc))
+                return None
+            # Waiting for another host's services: its router may come up much later.
+            wait = None if self.remote else timeout
+            self.liveliness = LivelinessWatcher(settings, self.events.put, wait)
+        return self.liveliness
+
+    def _watch_remote(self) -> None:
+        """Watch the other hosts' services this host waits for (without a deadline: the
+        other host may be started by hand, later)."""
+        for name in self.remote:
+            svc = self.stack.services[name]
+            self.mux.event(f"waiting for {name} on host {svc.x.host}")
+            watcher = self._watcher(self.stack.x.health_timeout)
+            if watcher is None:
+                return
+            assert svc.x.liveliness is not None  # remote_dependencies checked it
+            watcher.watch(name, svc.x.liveliness)
+
     def _watch_health(self, unit: _Unit, env: dict[str, str], timeout: float) -> None:
         svc = unit.service
         if svc.x.liveliness is not None:
-            if self.liveliness is None:
-                try:
-                    settings = ZenohSettings.from_env(connect=self.stack.x.connect)
-                except ConfigError as exc:
-                    self._fail(str(exc))
-                    return
-                self.liveliness = LivelinessWatcher(settings, self.events.put, timeout)
-            self.liveliness.watch(svc.name, svc.x.liveliness)
+            watcher = self._watcher(timeout)
+            if watcher is not None:
+                watcher.watch(svc.name, svc.x.liveliness)
         elif svc.probe is not None and svc.healthcheck is not None:
             unit.probe = CommandProbe(svc.name, unit.generation, svc.probe, svc.healthcheck,
                                       env, self.stack.cwd(svc), self.events.put)
@@ -266,6 +327,13 @@ class Supervisor:
 
     # -- events -----------------------------------------------------------------------------
     def _on_health(self, event: Health) -> None:
+        if event.service in self.remote:
+            if self.remote[event.service] != event.healthy:
+                self.remote[event.service] = event.healthy
+                host = self.stack.services[event.service].x.host
+                state = "up" if event.healthy else "gone"
+                self.mux.event(f"{event.service} (host {host}) is {state}")
+            return
         unit = self.units.get(event.service)
         if unit is None or unit.child is None or not unit.child.running:
             return

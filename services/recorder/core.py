@@ -12,7 +12,9 @@ Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
   (a ``ConfigReply``, say) is stamped with the latest ``t`` seen, so the file stays in
   simulated time. Wall time is not lost: every ``Clock`` carries ``wall``.
 * **A clock that jumps back** by more than :data:`RESET_S` (the plant restarted)
-  starts a new file with a new epoch, so no file's times go backwards.
+  starts a new file with a new epoch, so no file's clock goes backwards. Only the
+  plant's per-frame messages (clock, joints, truth) can do that: answers that reach the recorder late (buffered across
+  a network outage) keep their own, older stamps in the same file.
 * **Unknown or invalid payloads are dropped and counted per key**, as every escher
   subscriber drops them: a channel needs a schema to be read, and replaying a payload
   no service accepted reproduces nothing. The counts go into the file's close metadata
@@ -29,11 +31,17 @@ Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
   exceed the limit by up to one chunk) or by recorded duration (simulated seconds).
   With rotation on, files are ``<stem>_000.mcap``, ``<stem>_001.mcap`` …; without, the
   output is exactly the name given. An existing file is never overwritten.
+* **A restarted recorder continues.** With rotation on, numbering starts after the
+  highest ``<stem>_NNN.mcap`` already there, so a recorder that was killed and restarted
+  by its launcher leaves the killed file as it was (readable up to its last closed
+  chunk) and goes on in the next one. Without rotation an existing output is refused at
+  start: give a recorder that may restart ``--max-bytes`` or ``--max-seconds``.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -51,6 +59,8 @@ from .mcapio import FORMAT, McapFile, entries_for, to_ns
 PER_FRAME = (Clock, JointState, GroundTruth, Frame, TargetObservation, JointCommand, FelDiagnostics)
 
 RESET_S = 1.0
+# Published by the plant once per frame, in order: their stamps go back only on a restart.
+PLANT_CLOCKED = (Clock, JointState, GroundTruth)
 DEFAULT_CHUNK = 1024 * 1024
 
 
@@ -110,7 +120,19 @@ class Recorder:
 
     def __post_init__(self) -> None:
         if not self.settings.rotating and self.settings.output.exists():
-            raise ConfigError(f"{self.settings.output} exists; give another name (never overwritten)")
+            raise ConfigError(f"{self.settings.output} exists; give another name (never overwritten), "
+                              "or rotate (--max-bytes/--max-seconds): a rotating recorder continues "
+                              "after the files already there")
+        self._index = self._next_free_index()
+
+    def _next_free_index(self) -> int:
+        """With rotation: one past the highest ``<stem>_NNN.mcap`` already there (a restart)."""
+        out = self.settings.output
+        if not self.settings.rotating or not out.parent.is_dir():
+            return 0
+        pattern = re.compile(re.escape(out.stem) + r"_(\d{3,})" + re.escape(out.suffix) + "$")
+        taken = [int(m.group(1)) for p in out.parent.iterdir() if (m := pattern.match(p.name))]
+        return max(taken) + 1 if taken else 0
 
     @property
     def messages(self) -> int:
@@ -119,6 +141,11 @@ class Recorder:
     @property
     def current(self) -> Path | None:
         return self._file.path if self._file is not None else None
+
+    @property
+    def next_path(self) -> Path:
+        """The file being written, or the one the next message opens."""
+        return self.current or self.settings.path(self._index)
 
     @property
     def files(self) -> list[Path]:
@@ -146,7 +173,10 @@ class Recorder:
         wall_ns = time.time_ns() if wall_ns is None else wall_ns
         t = getattr(message, "t", None)
         t_ns = to_ns(t) if isinstance(t, float) else None
-        if t_ns is not None and self._max_t_ns is not None and t_ns + to_ns(RESET_S) < self._max_t_ns:
+        # Only the plant's own clock going back means a new run: other messages may arrive
+        # late (answers buffered across a network outage) and keep their own stamps.
+        if isinstance(message, PLANT_CLOCKED) and t_ns is not None and self._max_t_ns is not None \
+                and t_ns + to_ns(RESET_S) < self._max_t_ns:
             self._close_file()  # the clock went back: a new run, a new file and epoch
             self._epoch_ns = None
             self._max_t_ns = None
@@ -175,6 +205,9 @@ class Recorder:
     def _open(self) -> McapFile:
         if self._file is None:
             path = self.settings.path(self._index)
+            if path.exists() and self.settings.rotating:
+                self._index = self._next_free_index()  # appeared since: go past it, never over it
+                path = self.settings.path(self._index)
             if path.exists():
                 raise ConfigError(f"{path} exists; give another output name (never overwritten)")
             path.parent.mkdir(parents=True, exist_ok=True)
