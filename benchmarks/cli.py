@@ -24,6 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "else next to --out)")
     p.add_argument("--only", nargs="+", metavar="NAME", choices=suite.NAMES,
                    help=f"run only these benchmarks: {', '.join(suite.NAMES)}")
+    p.add_argument("--merge", action="store_true",
+                   help="keep the other benchmarks' results already in --out and replace only those run now "
+                        "(with --only: re-measure one benchmark without re-running the suite)")
     p.add_argument("--report-only", action="store_true",
                    help="do not measure: regenerate the Markdown report from --out")
 
@@ -54,6 +57,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _stop_on_sigterm()
 
     doc: dict[str, Any] = suite.run(quick=args.quick, only=args.only, log=log)
+    if args.merge and args.out.is_file():
+        doc = suite.merge(json.loads(args.out.read_text()), doc)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
     report.write(doc, doc_path)
@@ -61,6 +66,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         value = fig["value"] if fig["value"] is not None else f"not measured ({fig['not_measured']})"
         met = {True: "met", False: "MISSED", None: ""}[fig["met"]]
         print(f"{fig['figure']}: {value} {fig['unit'] if fig['value'] is not None else ''} (goal {fig['goal']}) {met}")
+    rh = doc["results"].get("realtime_heads")
+    if rh and "realtime_heads" in doc["seconds"]:  # measured in this run
+        print(f"heads held in realtime: {rh['held']}{' (the cap; more may hold)' if rh['capped'] else ''}")
     print(f"wrote {args.out} and {doc_path} in {doc['total_seconds']} s")
     return 1 if doc["errors"] else 0
 

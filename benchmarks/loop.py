@@ -20,11 +20,19 @@ nothing in them is instrumented.
   applies it on its next wake-up (with ``--delay 0``: at once, it is idle between frames).
   The emulated delay is excluded by construction. The split: capture → both eyes'
   observations heard, and observations → last command.
+- **Several heads in realtime**: 1, 2, 3 … full heads (plant ``--clock realtime``,
+  vision ``--latest-only``, four controllers) on one router, until one misses its rate.
+  Per head, over the wall window in which every head runs: frame rate, late frames (the
+  plant's rule, more than half a period behind the schedule, from ``Clock.wall``) and the
+  share of frames answered by all four controllers. The machine's load average and what
+  other processes took of its CPU meanwhile (``/proc/stat``) are kept with the result.
 """
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
+import os
 import statistics
 import threading
 import time
@@ -34,7 +42,7 @@ import numpy as np
 from escher.schemas import codec
 from escher.schemas.messages import Clock, JointCommand, TargetObservation
 
-from .procs import JOINTS, Stack, plant_summary, start_head, start_plant, start_services
+from .procs import JOINTS, Stack, cpu_seconds, plant_summary, start_head, start_plant, start_services
 
 
 class Observer:
@@ -284,3 +292,150 @@ def floor(frames: int, repeats: int, warmup: int = 15) -> dict:
                      "cpu_ms_per_frame": cpu})
     med = statistics.median(rates)
     return {"median": med, "ms_per_frame": 1e3 / 30 / med, "runs": runs, "processes": 7}
+
+
+# ---------------------------------------------------------------------- realtime heads
+
+#: A head holds realtime when, in the window in which every head runs, at most this share
+#: of its frames is late (more than half a period behind its schedule) ...
+REALTIME_LATE_PCT_MAX = 5.0
+#: ... its frames come at this rate or more ...
+REALTIME_MIN_HZ = 29.0
+#: ... and this share of its frames is answered by all four controllers (vision keeps up).
+REALTIME_ANSWERED_PCT_MIN = 95.0
+
+
+def _machine_cpu_seconds() -> tuple[float, float]:
+    """CPU seconds the machine has spent busy since boot (all cores), and stolen by the
+    hypervisor (wanted but not given: other guests), from /proc/stat."""
+    with open("/proc/stat") as f:
+        fields = [int(x) for x in f.readline().split()[1:]] + [0] * 8
+    user, nice, system, _idle, _iowait, irq, softirq, steal = fields[:8]
+    tick = os.sysconf("SC_CLK_TCK")
+    return (user + nice + system + irq + softirq) / tick, steal / tick
+
+
+def _own_cpu_seconds(stack: Stack) -> float:
+    """CPU seconds of the stack's processes and of this (the observer's) process.
+
+    Each process counts with its latest value: read now if it is alive, else the last
+    /proc sample the stack took (every 0.1 s) before it exited."""
+    latest: dict[str, float] = {}
+    for _, cpu in stack.cpu_log:
+        latest.update(cpu)
+    for p in stack.procs:
+        if (c := cpu_seconds(p.popen.pid)) is not None:
+            latest[p.name] = c
+    own = os.times()
+    return sum(latest.values()) + own.user + own.system
+
+
+def _realtime_head_stats(data: dict[str, list], start: float, end: float, plant: dict | None) -> dict:
+    """One head's figures over the common window [start, end] of wall time."""
+    clocks = sorted((c for _, c in data["clock"]), key=lambda c: c.frame)
+    period = clocks[0].period
+    ks = np.array([c.frame for c in clocks], dtype=float)
+    walls = np.array([c.wall for c in clocks])
+    behind = walls - ks * period  # the schedule's start, as each frame sees it
+    late_all = behind - behind.min() > period / 2  # the plant's rule, start = the least-late frame
+    inside = (walls >= start) & (walls <= end)
+    n = int(inside.sum())
+    if n < 2:
+        raise RuntimeError(f"{n} frames in the common window of {end - start:.2f} s")
+    w = walls[inside]
+    gaps = np.diff(w) * 1e3
+    answered: dict[int, set[str]] = defaultdict(set)
+    for _, cmd in data["command"]:
+        answered[cmd.frame].add(cmd.joint)
+    frames_in = [int(k) for k in ks[inside]]
+    full = sum(1 for k in frames_in if len(answered.get(k, ())) == len(JOINTS))
+    late = int(late_all[inside].sum())
+    out = {
+        "frames_in_window": n,
+        "frame_rate_hz": round(float((n - 1) / (w[-1] - w[0])), 3),
+        "late_frames": late, "late_share_pct": round(100.0 * late / n, 2),
+        "answered_pct": round(100.0 * full / n, 2),
+        "gap_ms_p50": round(float(np.percentile(gaps, 50)), 2),
+        "gap_ms_p99": round(float(np.percentile(gaps, 99)), 2),
+        "gap_ms_max": round(float(gaps.max()), 2),
+        "plant": plant,  # the plant's own end-of-run counts (the whole run, start-up included)
+        "plant_late_share_pct": (round(100.0 * plant["late"] / plant["frames"], 2)
+                                 if plant and plant["frames"] else None),
+    }
+    failed = []
+    if out["late_share_pct"] > REALTIME_LATE_PCT_MAX:
+        failed.append(f"{out['late_share_pct']} % late > {REALTIME_LATE_PCT_MAX:g} %")
+    if out["frame_rate_hz"] < REALTIME_MIN_HZ:
+        failed.append(f"{out['frame_rate_hz']} Hz < {REALTIME_MIN_HZ:g} Hz")
+    if out["answered_pct"] < REALTIME_ANSWERED_PCT_MIN:
+        failed.append(f"{out['answered_pct']} % of frames answered < {REALTIME_ANSWERED_PCT_MIN:g} %")
+    out["held"], out["missed"] = not failed, failed
+    return out
+
+
+def _realtime_heads_once(n: int, duration: float) -> dict:
+    names = [f"brh{n}x{i}" for i in range(n)]
+    load = list(os.getloadavg())
+    with Stack(f"rtheads{n}") as stack:
+        stack.start_router(names[0])
+        obs = Observer(stack, names)
+        tokens = [t for h in names for t in start_services(stack, h, vision_args=["--latest-only"], prefix=f"{h}-")]
+        stack.wait_tokens(tokens, timeout=60 + 20 * n)
+        (busy0, steal0), own0, t0 = _machine_cpu_seconds(), _own_cpu_seconds(stack), time.monotonic()
+        plants = [start_plant(stack, h, ["--clock", "realtime", "--duration", str(duration)], prefix=f"{h}-")
+                  for h in names]
+        for p in plants:
+            stack.wait_exit(p, timeout=duration * 3 + 60)
+        (busy1, steal1), own1, t1 = _machine_cpu_seconds(), _own_cpu_seconds(stack), time.monotonic()
+        time.sleep(0.3)  # the last commands in flight
+        obs.close()
+        data = {h: obs.decoded(h) for h in names}
+        summaries = {h: plant_summary(p) for h, p in zip(names, plants, strict=True)}
+    # A plant's last 0.1 s of CPU before it exits is not sampled: "own" is a slight lower
+    # bound, so "others" (what the rest of the machine took meanwhile) an upper bound.
+    span = t1 - t0
+    for h in names:
+        if len(data[h]["clock"]) < 2:
+            raise RuntimeError(f"{n} heads: head {h} published {len(data[h]['clock'])} frames")
+    start = max(min(c.wall for _, c in data[h]["clock"]) for h in names)
+    end = min(max(c.wall for _, c in data[h]["clock"]) for h in names)
+    heads_ = {h: _realtime_head_stats(data[h], start, end, summaries[h]) for h in names}
+    return {
+        "heads": heads_, "held": all(s["held"] for s in heads_.values()),
+        "common_window_s": round(end - start, 2), "load_average_start": load,
+        "machine_busy_cores": round((busy1 - busy0) / span, 2),
+        "others_busy_cores_at_most": round(max(0.0, (busy1 - busy0) - (own1 - own0)) / span, 2),
+        "stolen_cores": round((steal1 - steal0) / span, 2),
+    }
+
+
+def realtime_heads(max_heads: int, duration: float) -> dict:
+    """Realtime (30 Hz) with 1, 2, 3 … full heads on one router, until a head misses its rate.
+
+    Each head is a full stack (plant ``--clock realtime``, vision ``--latest-only``, four
+    controllers), all on one router; the figures of each head are taken over the wall
+    window in which every head runs. ``held`` is the largest count at which every head
+    held realtime (see ``REALTIME_*``); the first count that misses is measured and kept.
+    """
+    import sys
+
+    load, date = list(os.getloadavg()), _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+    runs: dict[str, dict] = {}
+    held = 0
+    for n in range(1, max_heads + 1):
+        run = _realtime_heads_once(n, duration)
+        runs[str(n)] = run
+        for h, s in run["heads"].items():
+            print(f"realtime heads {n}: {h} {s['frame_rate_hz']} Hz, {s['late_share_pct']} % late, "
+                  f"{s['answered_pct']} % answered{'' if s['held'] else ' MISSED: ' + '; '.join(s['missed'])}",
+                  file=sys.stderr, flush=True)
+        if not run["held"]:
+            break
+        held = n
+    return {
+        "held": held, "capped": held == max_heads, "max_heads": max_heads, "duration_s": duration,
+        "criterion": {"late_pct_max": REALTIME_LATE_PCT_MAX, "min_hz": REALTIME_MIN_HZ,
+                      "answered_pct_min": REALTIME_ANSWERED_PCT_MIN},
+        "load_average_start": load, "load_average_end": list(os.getloadavg()),
+        "date": date, "runs": runs,
+    }

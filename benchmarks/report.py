@@ -57,6 +57,7 @@ def _details(doc: dict[str, Any]) -> list[str]:
         if h.get("note"):
             lines.append(f"({h['note']}.)")
             lines.append("")
+    lines += _realtime_heads(r.get("realtime_heads"))
     ls = r.get("lockstep")
     if ls:
         cpu = ls["runs"][len(ls["runs"]) // 2]["cpu_ms_per_frame"]
@@ -106,6 +107,36 @@ def _details(doc: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _realtime_heads(rh: dict[str, Any] | None) -> list[str]:
+    """Per head count: each head's rate, late share and answered share, and the machine."""
+    if not rh:
+        return []
+    c = rh["criterion"]
+    load = rh["load_average_start"]
+    lines = [
+        f"**Several heads in realtime** (measured {rh.get('date', '?')}, {rh['duration_s']:g} s per count; a head "
+        f"holds when, in the window in which every head runs, at most {c['late_pct_max']:g} % of its frames are "
+        f"late, they come at {c['min_hz']:g} Hz or more and at least {c['answered_pct_min']:g} % are answered by "
+        f"all four controllers). Load average at the start: {', '.join(f'{x:.2f}' for x in load)}."
+        + (" The machine was busy when it started, so the count is pessimistic." if load[0] >= 1.0 else ""),
+        "",
+        ("| heads | held | per head: Hz / % late / % answered | load (1 min) at start | busy cores "
+         "| others' cores (at most) | stolen |"),
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n, run in rh["runs"].items():
+        per = "; ".join(f"{s['frame_rate_hz']:.2f} / {s['late_share_pct']:g} / {s['answered_pct']:g}"
+                        for s in run["heads"].values())
+        lines.append(f"| {n} | {'yes' if run['held'] else '**no**'} | {per} | {run['load_average_start'][0]:.2f} | "
+                     f"{run['machine_busy_cores']} | {run['others_busy_cores_at_most']} | {run['stolen_cores']} |")
+    lines.append("")
+    held = f"heads held in realtime: {rh['held']}"
+    if rh["capped"]:
+        held += f" (every count up to the cap of {rh['max_heads']} held; more may)"
+    lines += [held + ".", ""]
+    return lines
+
+
 def _profile(doc: dict[str, Any]) -> list[str]:
     p = doc["results"].get("profile")
     if not p:
@@ -144,6 +175,10 @@ def render(doc: dict[str, Any]) -> str:
         (f"- load average (1, 5, 15 min) at start {', '.join(f'{x:.2f}' for x in m['load_average_start'])}, "
          f"at end {', '.join(f'{x:.2f}' for x in m.get('load_average_end', []))}"),
         f"- OPENBLAS_CORETYPE={m['openblas_coretype']}; git {m['git_commit']}{' (with local changes)' if m['git_dirty'] else ''}",
+        *[f"- `{name}` measured separately (--merge): {x['date']}, load average at start "
+          f"{', '.join(f'{v:.2f}' for v in x['load_average_start'])}, at end "
+          f"{', '.join(f'{v:.2f}' for v in x['load_average_end'])}; git {x['git_commit']}"
+          f"{' (with local changes)' if x['git_dirty'] else ''}" for name, x in doc.get("merged", {}).items()],
         "",
         "## Figures",
         "",

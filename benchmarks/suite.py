@@ -29,6 +29,7 @@ PLAN: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "floor": ({"frames": 300, "repeats": 1}, {"frames": 900, "repeats": 3}),
     "realtime": ({"duration": 10.0}, {"duration": 300.0}),
     "heads": ({"counts": [2], "duration": 8.0}, {"counts": [1, 2, 3], "duration": 20.0}),
+    "realtime_heads": ({"max_heads": 2, "duration": 6.0}, {"max_heads": 8, "duration": 30.0}),
     "image_vision": ({"frames": 60}, {"frames": 300}),
     "image_size": ({"frames": 20}, {"frames": 100}),
     "controller": ({"repeats": 15}, {"repeats": 60}),
@@ -98,6 +99,7 @@ def _runners() -> dict[str, Callable[..., Any]]:
 
     return {
         "lockstep": loop.lockstep, "floor": loop.floor, "realtime": loop.realtime, "heads": loop.heads,
+        "realtime_heads": loop.realtime_heads,
         "image_vision": image_vision, "image_size": image_size, "controller": controller,
         "plant_frame": lambda frames: stages.with_threads(1, lambda: stages.plant_frame(frames)),
         "profile": lambda frames: stages.with_threads(1, lambda: stages.profile(frames)),
@@ -138,6 +140,29 @@ def run(quick: bool = False, only: list[str] | None = None, log: Callable[[str],
         log(f"bench {name}: {doc['seconds'][name]} s")
     doc["machine"]["load_average_end"] = list(os.getloadavg())
     doc["total_seconds"] = round(time.monotonic() - started, 1)
+    doc["figures"] = figures(doc)
+    return doc
+
+
+def merge(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    """``old`` with the benchmarks run in ``new`` replaced by their new results.
+
+    The machine section stays the old run's; each benchmark merged in is listed under
+    ``merged`` with its own date, load average and commit, so the report can say so."""
+    if old.get("quick") != new["quick"]:
+        raise ValueError(f"cannot merge a quick={new['quick']} run into a quick={old.get('quick')} results file")
+    doc = {**old, "results": dict(old["results"]), "settings": dict(old["settings"]),
+           "errors": dict(old["errors"]), "seconds": dict(old["seconds"]), "merged": dict(old.get("merged", {}))}
+    for name in new["seconds"]:
+        for part in ("results", "settings", "errors"):
+            doc[part].pop(name, None)
+            if name in new[part]:
+                doc[part][name] = new[part][name]
+        doc["seconds"][name] = new["seconds"][name]
+        m = new["machine"]
+        doc["merged"][name] = {"date": new["date"], "load_average_start": m["load_average_start"],
+                               "load_average_end": m["load_average_end"], "git_commit": m["git_commit"],
+                               "git_dirty": m["git_dirty"]}
     doc["figures"] = figures(doc)
     return doc
 
@@ -268,6 +293,18 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
                               aggregate={k: v["aggregate_sim_per_wall"] for k, v in hd.items()} if hd else None,
                               missing=missing or None,
                               note="1 head taken from the lockstep benchmark" if hd and "1" not in hd else None)
+    rh = r.get("realtime_heads")
+    crit = rh["criterion"] if rh else {"late_pct_max": loop.REALTIME_LATE_PCT_MAX, "min_hz": loop.REALTIME_MIN_HZ,
+                                       "answered_pct_min": loop.REALTIME_ANSWERED_PCT_MIN}
+    f["realtime_heads"] = _fig(
+        f"realtime: full heads on one router, each holding 30 Hz (<= {crit['late_pct_max']:g} % late, "
+        f">= {crit['min_hz']:g} Hz, >= {crit['answered_pct_min']:g} % of frames answered)"
+        + (f" ({rh['duration_s']:.0f} s runs{', --quick' if quick else ''})" if rh else ""),
+        "1", "reported", rh["held"] if rh else None, "heads", None, _why(doc, "realtime_heads"),
+        capped=rh["capped"] if rh else None, max_heads=rh["max_heads"] if rh else None,
+        load_average_start=rh["load_average_start"] if rh else None,
+        per_count={n: {h: {k: s[k] for k in ("frame_rate_hz", "late_share_pct", "answered_pct", "held")}
+                       for h, s in run["heads"].items()} for n, run in rh["runs"].items()} if rh else None)
     f["crossing_hosts"] = _fig("cost of crossing hosts (two namespaces over the network)", "-", "reported", None,
                                "ms", None, "the two-namespace (distributed) setup does not exist yet")
     return f

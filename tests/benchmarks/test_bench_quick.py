@@ -15,7 +15,7 @@ import pytest
 FIGURES = {
     "lockstep_speed", "messaging_floor", "realtime_rate", "realtime_late", "latency_p50", "latency_p99",
     "image_and_vision", "controller_step", "memory_recognition", "rss_plant", "rss_others",
-    "scaling_image_size", "scaling_hidden_units", "scaling_heads", "crossing_hosts",
+    "scaling_image_size", "scaling_hidden_units", "scaling_heads", "realtime_heads", "crossing_hosts",
 }
 
 
