@@ -160,6 +160,18 @@ def cmd_config(args: argparse.Namespace) -> int:
     return 0 if reply.ok else 1
 
 
+def cmd_certs(args: argparse.Namespace) -> int:
+    from escher import security
+
+    material = security.make(Path(args.dir), hosts=list(args.host or []), listen=args.listen)
+    print(f"wrote a secure deployment's material to {material.folder} (keep it private):\n"
+          f"  router config  {material.router_config}\n"
+          f"  client configs {material.folder}/<identity>.json5 for "
+          f"{', '.join(material.identities)}\n"
+          f"use it with: ESCHER_SECRETS={material.folder} escher up deploy/secure.yaml")
+    return 0
+
+
 # ----------------------------------------------------------------------------- parser
 
 
@@ -198,6 +210,20 @@ def build_parser() -> argparse.ArgumentParser:
     from escher.benchmarks.cli import register as register_bench
 
     register_bench(sub)
+
+    p = sub.add_parser("certs", help="make certificates, passwords and Zenoh configs for a "
+                       "secure (TLS, authenticated, access-controlled) deployment",
+                       description="Write a CA, router and per-identity client certificates "
+                       "(X.509 v3), a user/password dictionary, the router's Zenoh config with "
+                       "its access-control policy, and one client config per identity, into a "
+                       "new folder DIR.")
+    p.add_argument("dir", metavar="DIR", help="a new (or empty) folder, outside the repository")
+    p.add_argument("--host", action="append", metavar="NAME",
+                   help="a name or address clients dial the router by, besides localhost and "
+                   "127.0.0.1 (repeatable)")
+    p.add_argument("--listen", metavar="ENDPOINT", default="tls/localhost:7447",
+                   help="the router's TLS endpoint (default tls/localhost:7447)")
+    p.set_defaults(func=cmd_certs)
 
     p = sub.add_parser("demo", help="run the demo stack: it starts, exchanges messages, stops by itself")
     p.add_argument("--stack", help="stack file (default deploy/demo.yaml)")

@@ -108,8 +108,9 @@ class ZenohSettings(BaseModel):
             entries["connect/retry"] = {
                 "period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2,
             }
-        if self.listen or self.mode == "router":
-            # A router listens on every interface unless told otherwise: default to loopback.
+        if self.listen or (self.mode == "router" and self.config_file is None):
+            # A router listens on every interface unless told otherwise: default to loopback
+            # (a config file's own listen endpoints stand unless --listen is given).
             entries["listen/endpoints"] = list(self.listen) or [DEFAULT_ENDPOINT]
         if self.mode == "router":
             entries["adminspace/enabled"] = True

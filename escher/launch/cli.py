@@ -80,7 +80,8 @@ def cmd_up(args: argparse.Namespace) -> int:
 def _detach(args: argparse.Namespace, stack: Stack, paths: StatePaths) -> int:
     """Re-exec this launcher in a new session and wait for its "ready" on a pipe."""
     read_fd, write_fd = os.pipe()
-    argv = [sys.executable, "-m", "escher.launch", "up", str(stack.path),
+    # Services right after the file: argparse takes positionals only before the options.
+    argv = [sys.executable, "-m", "escher.launch", "up", str(stack.path), *args.services,
             "--ready-fd", str(write_fd), "-p", stack.name]
     if stack.host is not None:
         argv += ["--host", stack.host]
@@ -89,7 +90,6 @@ def _detach(args: argparse.Namespace, stack: Stack, paths: StatePaths) -> int:
             argv += [flag, str(value)]
     for profile in args.profile or []:
         argv += ["--profile", profile]
-    argv += list(args.services)
     paths.root.mkdir(parents=True, exist_ok=True)
     with open(paths.launcher_log, "ab") as log:
         child = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log,  # noqa: S603

@@ -17,12 +17,14 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from escher.errors import EscherError
 
-from . import report, score
-from .memory_report import memory_report, run_memory_experiments
-from .plan import Run, plan
-from .stack import execute
+# The experiment's modules (the simulator among them) are imported by the commands that
+# use them, not here: every `escher` command builds this parser.
+if TYPE_CHECKING:
+    from .plan import Run
 
 
 def _free_port() -> int:
@@ -47,6 +49,10 @@ def _run_dir(out: Path, seed: int, run: Run) -> Path:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    from .memory_report import run_memory_experiments
+    from .plan import plan
+    from .stack import execute
+
     if args.seeds < 1:
         raise EscherError(f"--seeds must be at least 1, got {args.seeds}")
     out = Path(args.out or Path("reports") / datetime.now().strftime("reproduce_%Y%m%d_%H%M%S"))
@@ -88,6 +94,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def analyze_report(out: Path, wall_s: float | None = None) -> dict:
     """Score every run of a report folder and write metrics.json, report.md, figures."""
+    from . import report, score
+    from .memory_report import memory_report
+    from .plan import Run
+
     meta_plan = json.loads((out / "plan.json").read_text())
     per_seed = []
     first_data = None
@@ -125,6 +135,8 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
 
 
 def _print_headline(summary: dict) -> None:
+    from . import report
+
     for section, name, label, paper, goal, cmp in report.ROWS:
         stat = summary.get(section, {}).get(name)
         if stat is not None and goal is not None:
@@ -133,6 +145,8 @@ def _print_headline(summary: dict) -> None:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
+    from . import report, score
+
     target = Path(args.target)
     if target.is_dir():
         if not (target / "plan.json").is_file():

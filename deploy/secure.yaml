@@ -1,0 +1,111 @@
+# The default head, secured: every link is TLS with certificates on both ends, every
+# session logs in with its own user name and password, and the router's access control
+# lets only joint j's controller put on escher/*/joint/j/command and only the plant put
+# on the plant's keys (cameras, joints, truth) and the clock. Make the material first,
+# in a folder outside the repository, then start the stack with it:
+#
+#   escher certs ~/.escher-secrets            # add --host NAME for names clients dial
+#   ESCHER_SECRETS=~/.escher-secrets escher up deploy/secure.yaml
+#
+# Inspection tools log in as "operator", which may read everything and command nothing:
+#   escher topics --connect tls/localhost:7447 --zenoh-config ~/.escher-secrets/operator.json5
+#
+#   ESCHER_SECRETS  folder written by `escher certs` (required)
+#   ESCHER_PORT     router port (default 7447)      ESCHER_HEAD   head name (default head)
+#   ESCHER_CLOCK    realtime | lockstep             ESCHER_MODE   FEL mode (default adaptive)
+#   ESCHER_STIMULUS smooth_light | fixed_light
+name: escher-secure
+
+x-escher:
+  connect: ["tls/localhost:${ESCHER_PORT:-7447}"]
+  zenoh_config: ${ESCHER_SECRETS:?run `escher certs DIR` and set ESCHER_SECRETS=DIR}/launcher.json5
+
+x-service: &service
+  image: escher:latest
+  build: { context: .., dockerfile: deploy/Dockerfile }
+  network_mode: host
+  restart: on-failure
+  depends_on:
+    router: { condition: service_healthy }
+
+x-env: &env
+  ESCHER_CONNECT: tls/localhost:${ESCHER_PORT:-7447}
+  ESCHER_HEAD: ${ESCHER_HEAD:-head}
+
+services:
+  router:
+    image: escher:latest
+    build: { context: .., dockerfile: deploy/Dockerfile }
+    network_mode: host
+    command: >-
+      escher router --zenoh-config ${ESCHER_SECRETS}/router.json5
+      --listen tls/localhost:${ESCHER_PORT:-7447} --head ${ESCHER_HEAD:-head}
+    restart: on-failure
+    x-escher:
+      liveliness: escher/${ESCHER_HEAD:-head}/alive/router
+
+  plant:
+    <<: *service
+    command: >-
+      escher run plant --clock ${ESCHER_CLOCK:-realtime} --stimulus ${ESCHER_STIMULUS:-smooth_light}
+      --participants ${ESCHER_PARTICIPANTS:-4}
+    environment:
+      <<: *env
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/plant.json5
+    x-escher:
+      liveliness: escher/${ESCHER_HEAD:-head}/alive/plant
+
+  vision:
+    <<: *service
+    command: escher run vision
+    environment:
+      <<: *env
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/vision.json5
+    x-escher:
+      liveliness: escher/${ESCHER_HEAD:-head}/alive/vision
+
+  fel-pan:
+    <<: *service
+    command: escher run fel --joint pan --mode ${ESCHER_MODE:-adaptive}
+    environment:
+      <<: *env
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-pan.json5
+    x-escher:
+      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-pan
+
+  fel-tilt:
+    <<: *service
+    command: escher run fel --joint tilt --mode ${ESCHER_MODE:-adaptive}
+    environment:
+      <<: *env
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-tilt.json5
+    x-escher:
+      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-tilt
+
+  fel-vergence-left:
+    <<: *service
+    command: escher run fel --joint vergence_left --mode ${ESCHER_MODE:-adaptive}
+    environment:
+      <<: *env
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-vergence_left.json5
+    x-escher:
+      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_left
+
+  fel-vergence-right:
+    <<: *service
+    command: escher run fel --joint vergence_right --mode ${ESCHER_MODE:-adaptive}
+    environment:
+      <<: *env
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-vergence_right.json5
+    x-escher:
+      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_right
+
+  recorder:
+    <<: *service
+    profiles: [record]
+    command: escher run recorder -o ../recordings/secure.mcap --max-seconds 300
+    environment:
+      <<: *env
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/recorder.json5
+    x-escher:
+      liveliness: escher/${ESCHER_HEAD:-head}/alive/recorder

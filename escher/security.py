@@ -1,0 +1,220 @@
+"""A secure deployment's material: certificates, credentials, Zenoh configs and the ACL.
+
+``escher certs DIR`` writes, into a fresh folder (never into the repository):
+
+``ca.pem``                 the deployment's own certificate authority (X.509 v3)
+``router.pem``, ``router-key.pem``   the router's certificate, for its TLS listener; its
+                           subject alternative names are ``localhost``, ``127.0.0.1`` and
+                           every ``--host`` given (the names clients dial)
+``<identity>.pem``, ``<identity>-key.pem``  one client certificate per identity (mutual TLS)
+``users.txt``              the router's user/password dictionary, one identity a line
+``router.json5``           the router's Zenoh config: TLS with client certificates required,
+                           the dictionary, and the access-control policy below
+``<identity>.json5``       each identity's client config: TLS to the router, its own
+                           certificate, user name and password
+
+Everything secret is written with mode 0600. The CA's key is not kept: to add a host or
+an identity, make a new folder (the certificates are cheap, and nothing signed by an old
+CA is then trusted).
+
+The access-control policy (:func:`acl`) is default-allow with explicit denials, which
+in Zenoh beat any allow: on the commands key of joint *j*, only the identities
+``fel-j`` and ``oracle-j`` may put; on the plant's keys (``plant/**``: cameras, joints,
+truth) and the clock, only ``plant`` may put. A client that is not in the dictionary
+cannot open a session at all, so every session is one of the identities named here.
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import json
+import os
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+
+from escher.errors import ConfigError
+from escher.schemas.messages import JOINTS
+
+CONTROLLERS = {joint: (f"fel-{joint}", f"oracle-{joint}") for joint in JOINTS}
+SERVICES = ("plant", "vision", "memory", "recorder", "view", *[i for ids in CONTROLLERS.values() for i in ids])
+# Not services: the launcher (it watches liveliness for health) and an operator, for the
+# inspection tools (`escher topics`, `echo`, `health`, ...).
+IDENTITIES = (*SERVICES, "launcher", "operator")
+VALID_DAYS = 30
+
+
+def acl(identities: tuple[str, ...] = IDENTITIES) -> dict[str, object]:
+    """The router's ``access_control`` block for these identities."""
+    rules: list[dict[str, object]] = []
+    subjects: list[dict[str, object]] = []
+    policies: list[dict[str, object]] = []
+
+    def deny_put(rule_id: str, key_exprs: list[str], allowed: set[str]) -> None:
+        others = sorted(set(identities) - allowed)
+        if not others:
+            return
+        rules.append({"id": rule_id, "messages": ["put", "delete"], "flows": ["ingress"],
+                      "permission": "deny", "key_exprs": key_exprs})
+        subjects.append({"id": f"not-{rule_id}", "usernames": others})
+        policies.append({"rules": [rule_id], "subjects": [f"not-{rule_id}"]})
+
+    for joint, allowed in CONTROLLERS.items():
+        deny_put(f"command-{joint}", [f"escher/*/joint/{joint}/command"], set(allowed))
+    deny_put("plant-output", ["escher/*/plant/**", "escher/*/clock"], {"plant"})
+    return {"enabled": True, "default_permission": "allow", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+@dataclass(frozen=True)
+class Material:
+    """Where ``escher certs`` put things."""
+
+    folder: Path
+    identities: tuple[str, ...]
+
+    def config(self, identity: str) -> Path:
+        return self.folder / f"{identity}.json5"
+
+    @property
+    def router_config(self) -> Path:
+        return self.folder / "router.json5"
+
+
+def _write(path: Path, data: bytes | str, secret: bool = False) -> None:
+    raw = data.encode() if isinstance(data, str) else data
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL
+    fd = os.open(path, flags, 0o600 if secret else 0o644)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(raw)
+
+
+def _names(hosts: list[str]):
+    from cryptography import x509
+
+    names: list[x509.GeneralName] = []
+    for host in ["localhost", "127.0.0.1", *hosts]:
+        try:
+            names.append(x509.IPAddress(ipaddress.ip_address(host)))
+        except ValueError:
+            names.append(x509.DNSName(host))
+    unique = []
+    for name in names:
+        if name not in unique:
+            unique.append(name)
+    return unique
+
+
+def _certificate(subject: str, key, issuer_name, issuer_key, *, ca: bool,
+                 san=None, usage=None):
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.x509.oid import NameOID
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject),
+                      x509.NameAttribute(NameOID.ORGANIZATION_NAME, "escher deployment")])
+    builder = (x509.CertificateBuilder()  # the builder always makes version 3
+               .subject_name(name)
+               .issuer_name(issuer_name or name)
+               .public_key(key.public_key())
+               .serial_number(x509.random_serial_number())
+               .not_valid_before(now - datetime.timedelta(minutes=5))
+               .not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
+               .add_extension(x509.BasicConstraints(ca=ca, path_length=0 if ca else None),
+                              critical=True)
+               .add_extension(x509.KeyUsage(
+                   digital_signature=True, key_cert_sign=ca, crl_sign=ca,
+                   content_commitment=False, key_encipherment=not ca, data_encipherment=False,
+                   key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+               .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()),
+                              critical=False))
+    if san:
+        builder = builder.add_extension(x509.SubjectAlternativeName(san), critical=False)
+    if usage:
+        builder = builder.add_extension(x509.ExtendedKeyUsage(usage), critical=False)
+    return builder.sign(issuer_key or key, hashes.SHA256()), name
+
+
+def make(folder: Path, hosts: list[str], identities: tuple[str, ...] = IDENTITIES,
+         listen: str | None = None) -> Material:
+    """Write a secure deployment's material into ``folder`` (which must not exist yet).
+
+    ``listen`` is the router's TLS endpoint (default ``tls/localhost:7447``).
+    """
+    try:
+        from cryptography.hazmat.primitives import serialization
+        from cryptography.hazmat.primitives.asymmetric import ec
+        from cryptography.x509.oid import ExtendedKeyUsageOID
+    except ImportError as exc:  # pragma: no cover - cryptography is a dependency
+        raise ConfigError("escher certs needs the 'cryptography' package") from exc
+    folder = Path(folder)
+    if folder.exists() and any(folder.iterdir()):
+        raise ConfigError(f"{folder} exists and is not empty: give a new folder "
+                          "(certificates and passwords are never overwritten)")
+    folder.mkdir(parents=True, exist_ok=True)
+    folder.chmod(0o700)
+    for host in hosts:
+        if not host or any(c in host for c in "/: "):
+            raise ConfigError(f"--host {host!r}: expected a host name or an IP address")
+
+    def pem_key(key) -> bytes:
+        return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                 serialization.NoEncryption())
+
+    def pem_cert(cert) -> bytes:
+        return cert.public_bytes(serialization.Encoding.PEM)
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_cert, ca_name = _certificate("escher deployment CA", ca_key, None, None, ca=True)
+    _write(folder / "ca.pem", pem_cert(ca_cert))
+    server_key = ec.generate_private_key(ec.SECP256R1())
+    server_cert, _ = _certificate("router", server_key, ca_name, ca_key, ca=False,
+                                  san=_names(hosts), usage=[ExtendedKeyUsageOID.SERVER_AUTH])
+    _write(folder / "router.pem", pem_cert(server_cert))
+    _write(folder / "router-key.pem", pem_key(server_key), secret=True)
+
+    ca_path = str((folder / "ca.pem").resolve())
+    passwords = {identity: secrets.token_urlsafe(18) for identity in identities}
+    _write(folder / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()), secret=True)
+    for identity in identities:
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert, _ = _certificate(identity, key, ca_name, ca_key, ca=False,
+                               usage=[ExtendedKeyUsageOID.CLIENT_AUTH])
+        _write(folder / f"{identity}.pem", pem_cert(cert))
+        _write(folder / f"{identity}-key.pem", pem_key(key), secret=True)
+        client = {
+            "mode": "client",
+            "transport": {
+                "link": {"tls": {
+                    "root_ca_certificate": ca_path,
+                    "connect_certificate": str((folder / f"{identity}.pem").resolve()),
+                    "connect_private_key": str((folder / f"{identity}-key.pem").resolve()),
+                    "enable_mtls": True,
+                    "verify_name_on_connect": True,
+                }},
+                "auth": {"usrpwd": {"user": identity, "password": passwords[identity]}},
+            },
+        }
+        _write(folder / f"{identity}.json5", json.dumps(client, indent=2) + "\n", secret=True)
+    router = {
+        "mode": "router",
+        "listen": {"endpoints": [listen or "tls/localhost:7447"]},
+        "transport": {
+            "link": {
+                # Only TLS links: a plain tcp/ endpoint added by mistake is refused.
+                "protocols": ["tls"],
+                "tls": {
+                    "root_ca_certificate": ca_path,
+                    "listen_certificate": str((folder / "router.pem").resolve()),
+                    "listen_private_key": str((folder / "router-key.pem").resolve()),
+                    "enable_mtls": True,
+                },
+            },
+            "auth": {"usrpwd": {"dictionary_file": str((folder / "users.txt").resolve())}},
+        },
+        "access_control": acl(identities),
+    }
+    _write(folder / "router.json5", json.dumps(router, indent=2) + "\n", secret=True)
+    return Material(folder, identities)

@@ -1,0 +1,306 @@
+"""deploy/secure.yaml: TLS on every link, user/password login, access control.
+
+The material comes from `escher certs` in a temporary folder; nothing secret is in the
+repository. A sniffer on the loopback interface sees every byte the router exchanges.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import stat
+import struct
+import subprocess
+import threading
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from escher_support import escher_command, free_port, wait_for_port, wait_for_token
+
+from escher import security
+from escher.bus import ZenohBus
+from escher.errors import ConfigError
+from escher.node import query_config
+from escher.schemas.codec import decode, encode
+from escher.schemas.messages import ConfigRequest, JointCommand, JointState
+from escher.zconf import ZenohSettings
+
+ROOT = Path(__file__).resolve().parents[2]
+FILE = ROOT / "deploy" / "secure.yaml"
+
+
+class Sniffer:
+    """Every TCP payload on the loopback interface to or from ``port`` (needs root)."""
+
+    def __init__(self, port: int) -> None:
+        try:
+            self._sock = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.ntohs(3))
+            self._sock.bind(("lo", 0))
+        except (AttributeError, PermissionError, OSError) as exc:
+            pytest.skip(f"cannot capture packets here: {exc}")
+        self._sock.settimeout(0.2)
+        self.port, self.payload, self.packets = port, bytearray(), 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self._sock.recv(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            self._take(frame)
+
+    def _take(self, frame: bytes) -> None:
+        ethertype = struct.unpack("!H", frame[12:14])[0]
+        ip = frame[14:]
+        if ethertype == 0x0800 and len(ip) >= 20 and ip[9] == 6:
+            tcp = ip[(ip[0] & 0x0F) * 4:]
+        elif ethertype == 0x86DD and len(ip) >= 40 and ip[6] == 6:
+            tcp = ip[40:]
+        else:
+            return
+        if len(tcp) < 20:
+            return
+        src, dst = struct.unpack("!HH", tcp[:4])
+        if self.port in (src, dst):
+            data = tcp[(tcp[12] >> 4) * 4:]
+            if data:
+                self.packets += 1
+                self.payload += data
+
+    def stop(self) -> bytes:
+        self._stop.set()
+        self._thread.join(2)
+        self._sock.close()
+        return bytes(self.payload)
+
+
+@pytest.fixture(scope="module")
+def material(tmp_path_factory: pytest.TempPathFactory) -> security.Material:
+    return security.make(tmp_path_factory.mktemp("secrets") / "material", hosts=[])
+
+
+def _session(material: security.Material, identity: str | None, endpoint: str,
+             config: Path | None = None) -> ZenohBus:
+    path = config or (material.config(identity) if identity else None)
+    return ZenohBus.open(ZenohSettings(connect=[endpoint], config_file=path,
+                                       connect_timeout_ms=3000))
+
+
+def test_escher_certs_writes_v3_certificates_and_private_secrets(tmp_path: Path) -> None:
+    from cryptography import x509
+
+    out = tmp_path / "m"
+    done = subprocess.run(escher_command("certs", str(out), "--host", "10.1.2.3", "--host",
+                                         "robot.lan"), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    for pem in out.glob("*.pem"):
+        if pem.name.endswith("-key.pem"):
+            continue
+        cert = x509.load_pem_x509_certificate(pem.read_bytes())
+        assert cert.version == x509.Version.v3, pem.name
+    router = x509.load_pem_x509_certificate((out / "router.pem").read_bytes())
+    san = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert {"localhost", "robot.lan"} <= set(san.get_values_for_type(x509.DNSName))
+    assert "10.1.2.3" in {str(a) for a in san.get_values_for_type(x509.IPAddress)}
+    secret = [*out.glob("*-key.pem"), out / "users.txt", *out.glob("*.json5")]
+    assert len(secret) == 2 * len(security.IDENTITIES) + 3  # + router key, router config, users
+    for path in secret:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path.name
+    users = dict(line.split(":", 1) for line in (out / "users.txt").read_text().splitlines())
+    assert set(users) == set(security.IDENTITIES)
+    assert len(set(users.values())) == len(users)  # one password each
+    again = subprocess.run(escher_command("certs", str(out)), capture_output=True, text=True)
+    assert again.returncode == 2
+    assert "not empty" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+
+
+def test_acl_policy_names_every_other_identity() -> None:
+    policy = security.acl()
+    subjects = {s["id"]: set(s["usernames"]) for s in policy["subjects"]}
+    assert subjects["not-command-pan"] == set(security.IDENTITIES) - {"fel-pan", "oracle-pan"}
+    assert subjects["not-plant-output"] == set(security.IDENTITIES) - {"plant"}
+    assert policy["default_permission"] == "allow"
+
+
+@pytest.fixture
+def secure_stack(material: security.Material, tmp_path: Path) -> Iterator[dict[str, str]]:
+    """Router and plant of deploy/secure.yaml (no controllers: only the test moves joints),
+    with a sniffer on the router's port from before the first byte."""
+    port = free_port()
+    sniffer = Sniffer(port)
+    env = dict(os.environ, ESCHER_SECRETS=str(material.folder), ESCHER_PORT=str(port),
+               ESCHER_HEAD=f"t{uuid.uuid4().hex[:8]}", ESCHER_STATE_DIR=str(tmp_path / "state"),
+               ESCHER_PARTICIPANTS="0", ESCHER_STIMULUS="fixed_light")
+    proc = subprocess.Popen(escher_command("up", str(FILE), "router", "plant", "-t", "5"),
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    info = {"endpoint": f"tls/localhost:{port}", "head": env["ESCHER_HEAD"], "port": str(port)}
+    try:
+        wait_for_port(f"tcp/127.0.0.1:{port}", proc, timeout=60)
+        operator = _session(material, "operator", info["endpoint"])
+        try:
+            assert wait_for_token(operator, f"escher/{info['head']}/alive/plant", timeout=60)
+        finally:
+            operator.close()
+        info["sniffer"] = sniffer  # type: ignore[assignment]
+        yield info
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+        sniffer.stop()
+        info["log"] = out.decode(errors="replace")
+
+
+def _pan(bus: ZenohBus, head: str) -> tuple[float, int]:
+    """The newest (pan angle, frame) the plant published."""
+    got: list[JointState] = []
+    event = threading.Event()
+
+    def on(_key: str, payload: bytes) -> None:
+        got.append(decode(payload, JointState))
+        event.set()
+
+    handle = bus.subscribe(f"escher/{head}/plant/joints", on)
+    try:
+        assert event.wait(10), "no joint state from the plant"
+    finally:
+        handle.undeclare()
+    return got[-1].joints["pan"].q, got[-1].frame
+
+
+def _command_pan(bus: ZenohBus, head: str, value: float, frame: int, count: int = 30) -> None:
+    """Put ``count`` commands once the session knows the plant's subscriber (a fresh
+    client drops puts that no subscriber it knows of wants, which would prove nothing)."""
+    matched = threading.Event()
+    publisher = bus.session.declare_publisher(f"escher/{head}/joint/pan/command")
+    listener = publisher.declare_matching_listener(
+        lambda status: matched.set() if status.matching else None)
+    try:
+        if publisher.matching_status.matching:
+            matched.set()
+        assert matched.wait(20), "the plant's command subscriber never became visible"
+        for i in range(count):
+            cmd = JointCommand(t=0.0, frame=frame + i, joint="pan", kind="position",
+                               value=value, mode="linear")
+            publisher.put(encode(cmd))
+    finally:
+        listener.undeclare()
+        publisher.undeclare()
+
+
+def _received(bus: ZenohBus, head: str, key: str) -> int:
+    reply = query_config(bus, head, "plant", ConfigRequest(op="get"), timeout=20)
+    return reply.received.get(key, 0)
+
+
+def test_only_authenticated_sessions_join(material: security.Material,
+                                          secure_stack: dict[str, str], tmp_path: Path) -> None:
+    endpoint = secure_stack["endpoint"]
+    plain = f"tcp/localhost:{secure_stack['port']}"
+    for identity, where in ((None, endpoint), (None, plain)):
+        with pytest.raises(ConfigError):
+            _session(material, identity, where).close()
+    # A valid certificate is not enough: the password is required as well ...
+    config = json.loads(material.config("vision").read_text())
+    del config["transport"]["auth"]
+    no_password = tmp_path / "no-password.json5"
+    no_password.write_text(json.dumps(config))
+    with pytest.raises(ConfigError):
+        _session(material, None, endpoint, no_password).close()
+    # ... and it must be the identity's own.
+    config = json.loads(material.config("vision").read_text())
+    config["transport"]["auth"]["usrpwd"]["password"] = "guessed"
+    wrong = tmp_path / "wrong-password.json5"
+    wrong.write_text(json.dumps(config))
+    with pytest.raises(ConfigError):
+        _session(material, None, endpoint, wrong).close()
+    _session(material, "vision", endpoint).close()  # the real one joins
+
+
+def test_only_the_joints_controller_moves_it(material: security.Material,
+                                             secure_stack: dict[str, str]) -> None:
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    key = f"escher/{head}/joint/pan/command"
+    watcher = _session(material, "operator", endpoint)
+    try:
+        start, frame = _pan(watcher, head)
+        assert _received(watcher, head, key) == 0
+        for intruder in ("operator", "vision", "fel-tilt", "memory"):
+            bus = _session(material, intruder, endpoint)
+            try:
+                _command_pan(bus, head, 0.4, frame)
+            finally:
+                bus.close()
+        # The plant's own count of what reached it: nothing on the pan command key.
+        assert _received(watcher, head, key) == 0
+        pan, frame = _pan(watcher, head)
+        assert abs(pan - start) < 1e-3, (start, pan)
+        controller = _session(material, "fel-pan", endpoint)
+        try:
+            _command_pan(controller, head, 0.4, frame)
+            deadline = time.monotonic() + 20
+            while _received(watcher, head, key) < 30 and time.monotonic() < deadline:
+                _pan(watcher, head)  # one frame later
+            assert _received(watcher, head, key) == 30
+            for _ in range(60):  # about 2 s of frames: the pan turns towards 0.4 rad
+                pan, _ = _pan(watcher, head)
+                if pan > start + 0.1:
+                    break
+            assert pan > start + 0.1, (start, pan)
+        finally:
+            controller.close()
+    finally:
+        watcher.close()
+
+
+def test_the_wire_carries_no_plaintext(material: security.Material,
+                                       secure_stack: dict[str, str]) -> None:
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    bus = _session(material, "fel-pan", endpoint)
+    try:
+        _pan(bus, head)
+        _command_pan(bus, head, 0.1, 0, count=5)
+        _received(bus, head, f"escher/{head}/joint/pan/command")
+    finally:
+        bus.close()
+    sniffer: Sniffer = secure_stack["sniffer"]  # type: ignore[assignment]
+    captured = sniffer.stop()
+    assert sniffer.packets > 50 and len(captured) > 100_000  # camera frames went by
+    for needle in (b"escher/", head.encode(), b"joint", b"escher.JointState", b"fel-pan"):
+        assert needle not in captured, needle
+
+
+def test_the_sniffer_sees_plaintext_without_tls(tmp_path: Path) -> None:
+    """The control: the same capture of a plain-TCP router shows the key names."""
+    port = free_port()
+    sniffer = Sniffer(port)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    head = f"t{uuid.uuid4().hex[:8]}"
+    proc = subprocess.Popen(escher_command("router", "--listen", endpoint, "--head", head),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    try:
+        wait_for_port(endpoint, proc)
+        bus = ZenohBus.open(ZenohSettings(connect=[endpoint]))
+        try:
+            assert wait_for_token(bus, f"escher/{head}/alive/router")
+            bus.put(f"escher/{head}/joint/pan/command", b"in the clear")
+        finally:
+            bus.close()
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(10)
+    captured = sniffer.stop()
+    assert f"escher/{head}".encode() in captured
+    assert b"in the clear" in captured
