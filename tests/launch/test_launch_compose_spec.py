@@ -129,4 +129,5 @@ def test_deploy_stack_files_load(path: Path) -> None:
     """And escher itself accepts every deploy file (with default interpolation values)."""
     from escher.launch.stack import load_stack
 
-    assert load_stack(path, environ={}).services
+    # The secure stack requires its secrets folder; any path will do for parsing.
+    assert load_stack(path, environ={"ESCHER_SECRETS": "/secrets"}).services
