@@ -17,10 +17,14 @@
 #   ESCHER_FRAMES  plant stops after this many frames (default: runs until stopped)
 #   ESCHER_RECORDING  recorder output (profile record; default ../recordings/two-hosts.mcap)
 #   ESCHER_IMAGE_EVERY  record every n-th camera frame (default 1)
+#   ESCHER_SECRETS  a folder made by `escher certs DIR --host ROBOT_IP`, copied to both
+#                   hosts: every link is then TLS with logins and access control (give
+#                   --router tls/ROBOT_IP:7447), as in deploy/secure.yaml
 name: escher-two-hosts
 
 x-escher:
   connect: ["${ESCHER_ROUTER:-tcp/127.0.0.1:7447}"]
+  zenoh_config: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/launcher.json5}
 
 x-service: &service
   image: escher:latest
@@ -43,6 +47,7 @@ services:
     network_mode: host
     command: >-
       escher router --listen ${ESCHER_ROUTER:-tcp/127.0.0.1:7447} --head ${ESCHER_HEAD:-head}
+      ${ESCHER_SECRETS:+--zenoh-config ${ESCHER_SECRETS}/router.json5}
     restart: on-failure
     x-escher:
       host: robot
@@ -50,6 +55,9 @@ services:
 
   plant:
     <<: *service
+    environment:
+      <<: *environment
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/plant.json5}
     command: >-
       escher run plant --clock ${ESCHER_CLOCK:-realtime} --stimulus ${ESCHER_STIMULUS:-smooth_light}
       --seed ${ESCHER_SEED:-0} --participants 4 --startup-timeout 600
@@ -63,6 +71,9 @@ services:
 
   vision:
     <<: *service
+    environment:
+      <<: *environment
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/vision.json5}
     command: escher run vision
     depends_on:
       router: { condition: service_healthy }
@@ -73,6 +84,9 @@ services:
   recorder:
     <<: *service
     profiles: [record]
+    environment:
+      <<: *environment
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/recorder.json5}
     command: >-
       escher run recorder -o ${ESCHER_RECORDING:-../recordings/two-hosts.mcap} --max-seconds 300
       --image-every ${ESCHER_IMAGE_EVERY:-1}
@@ -84,6 +98,9 @@ services:
 
   fel-pan:
     <<: *controller
+    environment:
+      <<: *environment
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/fel-pan.json5}
     command: escher run fel --joint pan --mode ${ESCHER_MODE:-adaptive}
     x-escher:
       host: workstation
@@ -91,6 +108,9 @@ services:
 
   fel-tilt:
     <<: *controller
+    environment:
+      <<: *environment
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/fel-tilt.json5}
     command: escher run fel --joint tilt --mode ${ESCHER_MODE:-adaptive}
     x-escher:
       host: workstation
@@ -98,6 +118,9 @@ services:
 
   fel-vergence-left:
     <<: *controller
+    environment:
+      <<: *environment
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/fel-vergence_left.json5}
     command: escher run fel --joint vergence_left --mode ${ESCHER_MODE:-adaptive}
     x-escher:
       host: workstation
@@ -105,6 +128,9 @@ services:
 
   fel-vergence-right:
     <<: *controller
+    environment:
+      <<: *environment
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/fel-vergence_right.json5}
     command: escher run fel --joint vergence_right --mode ${ESCHER_MODE:-adaptive}
     x-escher:
       host: workstation
@@ -112,6 +138,9 @@ services:
 
   memory:
     <<: *controller
+    environment:
+      <<: *environment
+      ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/memory.json5}
     command: escher run memory
     x-escher:
       host: workstation

@@ -268,7 +268,8 @@ class Supervisor:
     def _watcher(self, timeout: float) -> LivelinessWatcher | None:
         if self.liveliness is None:
             x = self.stack.x
-            config = None if x.zenoh_config is None else self.stack.project_dir / x.zenoh_config
+            # An empty value (a stack file's "${SECRETS:+...}" left unset) means none.
+            config = self.stack.project_dir / x.zenoh_config if x.zenoh_config else None
             try:
                 settings = ZenohSettings.from_env(connect=x.connect, config_file=config)
             except ConfigError as exc:

@@ -19,6 +19,7 @@ import pytest
 from escher_support import escher_command, free_port
 from netns import Host, Link, two_hosts
 
+from escher import security
 from escher.services.experiment import score
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -53,15 +54,20 @@ def _stop(proc: subprocess.Popen) -> str:
     return out.decode(errors="replace")
 
 
-def _run_lockstep(tmp: Path, link: Link | None, name: str) -> score.RunData:
-    """One lockstep run of FRAMES frames; on two hosts if ``link`` is given."""
+def _run_lockstep(tmp: Path, link: Link | None, name: str, secure: bool = False) -> score.RunData:
+    """One lockstep run of FRAMES frames; on two hosts if ``link`` is given; with TLS,
+    logins and access control if ``secure``."""
     env = _env(tmp, name, ESCHER_CLOCK="lockstep", ESCHER_FRAMES=str(FRAMES))
+    if secure:
+        assert link is not None
+        material = security.make(tmp / f"{name}-secrets", hosts=[link.a.address])
+        env["ESCHER_SECRETS"] = str(material.folder)
     if link is None:
         router = f"tcp/127.0.0.1:{free_port()}"
         robot = _up(None, env, router, "--profile", "record", "--exit-code-from", "plant")
         workstation = None
     else:
-        router = f"tcp/{link.a.address}:7447"
+        router = f"{'tls' if secure else 'tcp'}/{link.a.address}:7447"
         # The workstation first: its launcher waits for the robot's router, however late.
         workstation = _up(link.b, env, router, "--host", "workstation")
         robot = _up(link.a, env, router, "--host", "robot", "--profile", "record",
@@ -78,15 +84,17 @@ def _run_lockstep(tmp: Path, link: Link | None, name: str) -> score.RunData:
 def test_closed_loop_learns_across_the_link_as_on_one_host(tmp_path: Path) -> None:
     with two_hosts() as link:
         apart = _run_lockstep(tmp_path, link, "two-hosts")
+        secure = _run_lockstep(tmp_path, link, "two-hosts-secure", secure=True)
     alone = _run_lockstep(tmp_path, None, "one-host")
 
-    assert apart.frames == alone.frames == FRAMES
-    assert not apart.problems and not alone.problems
-    # Lockstep makes the run a function of the seed alone: across a real link the head
-    # moves exactly as on one machine, frame for frame, joint for joint.
-    for joint in score.JOINTS:
-        assert np.array_equal(apart.q[joint], alone.q[joint], equal_nan=True), joint
-        assert np.array_equal(apart.command[joint], alone.command[joint], equal_nan=True), joint
+    assert apart.frames == secure.frames == alone.frames == FRAMES
+    assert not apart.problems and not secure.problems and not alone.problems
+    # Lockstep makes the run a function of the seed alone: across a real link, plain or
+    # secured, the head moves exactly as on one machine, frame for frame, joint for joint.
+    for run in (apart, secure):
+        for joint in score.JOINTS:
+            assert np.array_equal(run.q[joint], alone.q[joint], equal_nan=True), joint
+            assert np.array_equal(run.command[joint], alone.command[joint], equal_nan=True), joint
     # ... and it learned: after the first seconds the light stays near the image centre.
     early = score.rms_px(apart, ("left", "right"), 0.0)
     late = score.rms_px(apart, ("left", "right"), 5.0)
