@@ -7,10 +7,11 @@ wires the core to a node in a few lines and calls :meth:`Node.spin`.
 
 Threading: bus callbacks only decode, validate and enqueue; every handler and every
 config change runs on the thread that calls :meth:`Node.spin` (the service's main
-thread), so a core never needs a lock. A payload that fails validation is dropped,
-counted per key, and logged at most once a second per key with the reason; a handler
-that raises :class:`ValueError` or :class:`escher.errors.EscherError` on a message is
-counted the same way and the node goes on.
+thread), so a core never needs a lock. A payload that fails validation, or whose eye
+or joint is not the one its key names, is dropped, counted per key, and logged at most
+once a second per key with the reason; a handler that raises :class:`ValueError` or
+:class:`escher.errors.EscherError` on a message is counted the same way and the node
+goes on.
 """
 
 from __future__ import annotations
@@ -165,10 +166,18 @@ class Node:
         slot = _Latest(handler) if latest_only else None
 
         def on_sample(key: str, payload: bytes) -> None:
+            # Runs on the transport's thread: nothing may escape into it.
             try:
                 message = decode(payload, cls)
             except DecodeError as exc:
                 self._drop(key, str(exc))
+                return
+            except Exception as exc:  # a decoding bug must cost one payload, not the callback
+                self._drop(key, f"undecodable ({type(exc).__name__}: {exc})")
+                return
+            mismatch = keys.disagreement(self.relative(key), message)
+            if mismatch is not None:
+                self._drop(key, mismatch)
                 return
             with self._stats_lock:
                 self.stats.received[key] += 1
@@ -212,16 +221,14 @@ class Node:
             except (DecodeError, ValueError, EscherError) as exc:
                 error = str(exc)
                 self._drop(query.key, f"config request refused: {exc}")
-        mode, params = get()
-        return ConfigReply(
-            ok=error is None,
-            service=self.service,
-            mode=mode,
-            params=params,
-            error=error,
-            dropped=dict(self.stats.dropped),
-            received=dict(self.stats.received),
-        )
+        counts = {"dropped": dict(self.stats.dropped), "received": dict(self.stats.received)}
+        try:
+            mode, params = get()
+            return ConfigReply(ok=error is None, service=self.service, mode=mode, params=params,
+                               error=error, **counts)
+        except Exception as exc:  # a query must never take the service down: say what failed
+            self.log.exception("config reply failed")
+            return ConfigReply(ok=False, service=self.service, error=f"config unavailable: {exc}", **counts)
 
     # ------------------------------------------------------------------ presence
     def ready(self) -> None:

@@ -44,6 +44,18 @@ def _split(payload: bytes) -> tuple[bytes, bytes | None]:
     return payload[8 : 8 + n], payload[8 + n :]
 
 
+def _json(head: bytes) -> object:
+    """Parse the JSON part; every way it can fail is a :class:`DecodeError`.
+
+    Besides malformed text, that is invalid UTF-8, nesting too deep for the parser
+    (``RecursionError``) and integers longer than Python converts (``ValueError``).
+    """
+    try:
+        return json.loads(head)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise DecodeError(f"not JSON: {str(exc)[:200]}") from exc
+
+
 def _reason(exc: ValidationError) -> str:
     parts = []
     for err in exc.errors()[:3]:
@@ -60,10 +72,7 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M]) -> M:
     if (blob is not None) != (cls in BINARY):
         kind = "a binary envelope" if blob is not None else "plain JSON"
         raise DecodeError(f"expected {cls.SCHEMA}, got {kind}")
-    try:
-        data = json.loads(head)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DecodeError(f"not JSON: {exc}") from exc
+    data = _json(head)
     if not isinstance(data, dict):
         raise DecodeError(f"expected a JSON object, got {type(data).__name__}")
     if blob is not None:
@@ -77,10 +86,7 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M]) -> M:
 def schema_of(payload: bytes | bytearray | memoryview) -> str:
     """The schema name a payload claims (without validating the rest)."""
     head, _ = _split(bytes(payload))
-    try:
-        data = json.loads(head)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DecodeError(f"not JSON: {exc}") from exc
+    data = _json(head)
     if not isinstance(data, dict) or not isinstance(data.get("schema"), str):
         raise DecodeError("payload names no schema")
     return data["schema"]

@@ -85,11 +85,42 @@ KEY_SCHEMAS: tuple[tuple[str, type[Message]], ...] = (
 )
 
 
+# Keys whose wildcard chunk names an eye or a joint that the payload names too.
+KEY_FIELDS: tuple[tuple[str, str], ...] = (
+    ("plant/camera/*", "eye"),
+    ("vision/*/target", "eye"),
+    ("joint/*/command", "joint"),
+    ("joint/*/diagnostics", "joint"),
+    ("memory/prototype/*", "joint"),
+)
+
+
+def _chunks(pattern: str, relative_key: str) -> list[str] | None:
+    """The chunks of ``relative_key`` that match the pattern's ``*``s, or None if it does not match."""
+    pat, parts = pattern.split("/"), relative_key.split("/")
+    if len(pat) != len(parts) or not all(p == "*" or p == k for p, k in zip(pat, parts)):
+        return None
+    return [k for p, k in zip(pat, parts) if p == "*"]
+
+
 def schema_for(relative_key: str) -> type[Message] | None:
     """The message type published on a head-relative key, if the layout names one."""
-    parts = relative_key.split("/")
     for pattern, cls in KEY_SCHEMAS:
-        pat = pattern.split("/")
-        if len(pat) == len(parts) and all(p == "*" or p == k for p, k in zip(pat, parts)):
+        if _chunks(pattern, relative_key) is not None:
             return cls
+    return None
+
+
+def disagreement(relative_key: str, message: Message) -> str | None:
+    """Why ``message`` does not belong on ``relative_key`` (its eye or joint is another
+    one's), or None if it does. A right-eye frame on ``plant/camera/left``, or a command
+    for tilt on ``joint/pan/command``, is refused like any malformed payload."""
+    for pattern, name in KEY_FIELDS:
+        chunks = _chunks(pattern, relative_key)
+        if chunks is None:
+            continue
+        value = getattr(message, name, None)
+        if value is not None and value != chunks[0]:
+            return f"payload is for {name} {value!r}, key {relative_key} is for {chunks[0]!r}"
+        return None
     return None

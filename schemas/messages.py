@@ -9,7 +9,7 @@ to: a message answering frame k carries k.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -24,9 +24,28 @@ ControllerMode = Literal["held", "linear", "adaptive", "fixed", "playback", "ora
 CommandKind = Literal["position", "velocity", "hold"]
 Scalar = float | int | bool | str
 
-Time = Field(ge=0.0, description="simulated (or capture) time, s")
+# Magnitude bounds. Every float a message carries is finite and within a bound far
+# beyond anything a head produces: a value past it is a fault (a corrupt payload, a
+# diverged controller), refused at decoding like NaN, so that it never reaches a
+# learner's weights, the recorder's time arithmetic or a joint.
+MAX_TIME = 1e10  # s: ~300 years of simulated time, or a real head's Unix capture time
+MAX_ANGLE = 100.0  # rad, and rad/s for joint rates (~16 turns; the joints move within ±π/2)
+MAX_PIXELS = 16384.0  # px: twice the largest frame side (8192)
+MAX_FLOW = 1e7  # px/s: the largest frame crossed in under a millisecond
+MAX_COMMAND = 1e6  # rad or rad/s: commands (the plant clips them to each joint's range)
+MAX_DISTANCE = 1e9  # m
+MAX_MAGNITUDE = 1e12  # anything else (norms, rates, quantisation errors)
+
+Time = Field(ge=0.0, le=MAX_TIME, description="simulated (or capture) time, s")
 FrameIndex = Field(ge=0, description="frame index this message belongs to")
-Vec2 = tuple[float, float]
+Angle = Annotated[float, Field(ge=-MAX_ANGLE, le=MAX_ANGLE)]
+Pixel = Annotated[float, Field(ge=-MAX_PIXELS, le=MAX_PIXELS)]
+Flow = Annotated[float, Field(ge=-MAX_FLOW, le=MAX_FLOW)]
+Command = Annotated[float, Field(ge=-MAX_COMMAND, le=MAX_COMMAND)]
+Metres = Annotated[float, Field(ge=-MAX_DISTANCE, le=MAX_DISTANCE)]
+Degrees = Annotated[float, Field(ge=-360.0, le=360.0)]
+Vec2 = tuple[Pixel, Pixel]
+FlowVec = tuple[Flow, Flow]
 
 
 class _Part(BaseModel):
@@ -44,13 +63,13 @@ class Clock(Message):
     t: float = Time
     frame: int = FrameIndex
     clock: Literal["lockstep", "realtime"]
-    period: float = Field(gt=0.0, description="frame period, s")
-    wall: float = Field(description="wall-clock time at publication, Unix s")
+    period: float = Field(gt=0.0, le=MAX_TIME, description="frame period, s")
+    wall: float = Field(ge=-MAX_TIME, le=MAX_TIME, description="wall-clock time at publication, Unix s")
 
 
 class JointReading(_Part):
-    q: float = Field(description="encoder angle, rad")
-    qdot: float = Field(description="angular velocity, rad/s")
+    q: Angle = Field(description="encoder angle, rad")
+    qdot: Angle = Field(description="angular velocity, rad/s")
     held: bool = Field(False, description="held still by the watchdog (no recent command)")
 
 
@@ -89,7 +108,7 @@ class Frame(Message):
     height: int = Field(gt=0, le=8192)
     encoding: Literal["mono8", "rgb8", "bgr8"] = "mono8"
     step: int = Field(gt=0, description="bytes per row")
-    joints: dict[JointName, float] = Field(
+    joints: dict[JointName, Angle] = Field(
         default_factory=dict, description="joint angles at exposure, rad"
     )
     data: bytes = Field(default=b"", exclude=True, repr=False)
@@ -116,10 +135,10 @@ class EyeTruth(_Part):
     """The target as one eye really sees it (camera frame: x image right, y image down)."""
 
     visible: bool
-    horizontal: float = Field(description="atan2(x, z): angle towards image right, rad")
-    vertical: float = Field(description="atan2(y, hypot(x, z)): angle towards image down, rad")
-    eccentricity: float = Field(ge=0.0, description="angle between target ray and optical axis, rad")
-    distance: float = Field(ge=0.0, description="from the camera centre, m")
+    horizontal: Angle = Field(description="atan2(x, z): angle towards image right, rad")
+    vertical: Angle = Field(description="atan2(y, hypot(x, z)): angle towards image down, rad")
+    eccentricity: float = Field(ge=0.0, le=MAX_ANGLE, description="angle between target ray and optical axis, rad")
+    distance: float = Field(ge=0.0, le=MAX_DISTANCE, description="from the camera centre, m")
     pixel: Vec2 | None = Field(None, description="projected position (x, y) px, if visible")
 
 
@@ -132,10 +151,10 @@ class GroundTruth(Message):
     t: float = Time
     frame: int = FrameIndex
     present: bool = Field(description="a target is in the world")
-    position: tuple[float, float, float] | None = Field(None, description="target, world frame, m")
+    position: tuple[Metres, Metres, Metres] | None = Field(None, description="target, world frame, m")
     label: str | None = Field(None, description="the stimulus's hidden label (scorer only)")
     eyes: dict[EyeName, EyeTruth] = Field(default_factory=dict)
-    joints: dict[JointName, float] = Field(default_factory=dict, description="true angles, rad")
+    joints: dict[JointName, Angle] = Field(default_factory=dict, description="true angles, rad")
 
 
 class TargetObservation(Message):
@@ -150,11 +169,11 @@ class TargetObservation(Message):
     seen: bool
     centroid: Vec2 | None = Field(None, description="target centroid (x, y), px")
     error: Vec2 = Field((0.0, 0.0), description="centroid minus image centre (x, y), px")
-    target_flow: Vec2 = Field((0.0, 0.0), description="target's own image velocity, px/s")
-    ego_flow: Vec2 = Field((0.0, 0.0), description="self-motion flow at the centre, px/s")
+    target_flow: FlowVec = Field((0.0, 0.0), description="target's own image velocity, px/s")
+    ego_flow: FlowVec = Field((0.0, 0.0), description="self-motion flow at the centre, px/s")
     features: int = Field(0, ge=0, description="flow features tracked")
     inlier_ratio: float = Field(0.0, ge=0.0, le=1.0)
-    error_deg: Vec2 | None = Field(None, description="error in degrees: display and scoring only")
+    error_deg: tuple[Degrees, Degrees] | None = Field(None, description="error in degrees: display and scoring only")
 
     @model_validator(mode="after")
     def _seen_has_centroid(self) -> "TargetObservation":
@@ -173,9 +192,9 @@ class JointCommand(Message):
     frame: int = FrameIndex
     joint: JointName
     kind: CommandKind = Field(description="position (rad), velocity (rad/s), or hold still")
-    value: float = 0.0
-    u_fb: float = Field(0.0, description="the reflex (CFC) part of the command")
-    u_nn: float = Field(0.0, description="the network (NNIM) part of the command")
+    value: Command = 0.0
+    u_fb: Command = Field(0.0, description="the reflex (CFC) part of the command")
+    u_nn: Command = Field(0.0, description="the network (NNIM) part of the command")
     mode: ControllerMode = "linear"
 
 
@@ -189,12 +208,12 @@ class FelDiagnostics(Message):
     frame: int = FrameIndex
     joint: JointName
     mode: ControllerMode
-    signal: float = Field(0.0, description="the joint's visual signal, px or px/s")
-    u_fb: float = 0.0
-    u_nn: float = 0.0
+    signal: Flow = Field(0.0, description="the joint's visual signal, px or px/s")
+    u_fb: Command = 0.0
+    u_nn: Command = 0.0
     dominance: float = Field(0.0, ge=0.0, le=1.0, description="|u_nn| / (|u_fb| + |u_nn|)")
-    weight_norm: float = Field(0.0, ge=0.0)
-    learning_rate: float = Field(0.0, ge=0.0)
+    weight_norm: float = Field(0.0, ge=0.0, le=MAX_MAGNITUDE)
+    learning_rate: float = Field(0.0, ge=0.0, le=MAX_MAGNITUDE)
     learning: bool = Field(False, description="the network was updated this frame")
 
 
@@ -210,7 +229,7 @@ class Category(Message):
     winner: tuple[int, int] = Field(description="best-matching unit (row, column)")
     class_id: int | None = Field(None, description="emergent class, None if unassigned")
     membership: float = Field(ge=0.0, le=1.0, description="k-NN membership probability")
-    quantisation_error: float = Field(ge=0.0)
+    quantisation_error: float = Field(ge=0.0, le=MAX_MAGNITUDE)
     novel: bool = False
     reproduce: bool = Field(False, description="a prototype was sent in response")
 
@@ -226,7 +245,7 @@ class Prototype(Message):
     joint: JointName
     class_id: int = Field(ge=0)
     kind: Literal["position", "velocity"] = "velocity"
-    values: list[float] = Field(min_length=1, max_length=10_000)
+    values: list[Command] = Field(min_length=1, max_length=10_000)
     frames_per_sample: int = Field(1, ge=1, le=1000)
     gate_learning: bool = Field(True, description="suspend learning while it plays")
 

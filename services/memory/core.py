@@ -28,7 +28,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from escher.atomic import atomic_writer
-from escher.schemas.messages import Category, Prototype
+from escher.schemas.messages import MAX_COMMAND, Category, Prototype
 
 from .pattern import Gesture, Pattern, PatternSpec, Segmenter, build_pattern, resample
 from .som import SensorimotorMap, SomParams
@@ -171,7 +171,8 @@ class MemoryCore:
     def prototypes(self, class_id: int, start: int, t: float) -> list[Prototype]:
         """One velocity prototype per joint that plays the class's typical motion from frame ``start``."""
         motion, _ = self.generic_motion(class_id)
-        rates = np.diff(motion, axis=1) * self.params.fps
+        # Clipped to what a command can say (the plant clips far tighter, to each joint's speed).
+        rates = np.clip(np.diff(motion, axis=1) * self.params.fps, -MAX_COMMAND, MAX_COMMAND)
         return [Prototype(t=t, frame=start, joint=j, class_id=class_id, kind="velocity",
                           values=[float(v) for v in rates[i]], frames_per_sample=1, gate_learning=True)
                 for i, j in enumerate(self.params.joints)]

@@ -42,6 +42,9 @@ class OracleJoint:
         return self._answer(self._frames.add(obs.frame, obs.eye, obs))
 
     def on_truth(self, truth: GroundTruth) -> JointCommand | None:
+        missing = [j for j in JOINTS if j not in truth.joints]
+        if missing:  # the schema allows it (a real head has no truth); the oracle needs them
+            raise ValueError(f"ground truth of frame {truth.frame} lacks the joint angles {missing}")
         q = dict(truth.joints)
         pixels = {eye: (truth.eyes[eye].pixel if eye in truth.eyes else None) for eye in EYES}
         return self._command(truth.frame, truth.t, pixels, q)

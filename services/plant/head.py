@@ -11,9 +11,12 @@ motor (torque-limited) whose target velocity the servo chooses:
   or that has never been commanded — holds the position it had when it stopped.
 
 Position targets are clipped to the joint range; velocities are clipped to the
-speed limit and never drive a joint past its range. A non-finite command raises
-:class:`CommandError`. Sim time is an integer tick count, so trajectories are
-bit-identical for identical command sequences.
+speed limit and never drive a joint past its range. The motor tracks its target
+velocity only as well as its torque allows, so a joint driven hard into a limit can
+overshoot it by a few nanoradians in a tick: an end stop puts it back on the limit
+(its outward velocity zeroed), and no reading is ever outside the range. A non-finite
+command raises :class:`CommandError`. Sim time is an integer tick count, so
+trajectories are bit-identical for identical command sequences.
 """
 
 from __future__ import annotations
@@ -259,6 +262,18 @@ class Head:
         )
         self.client.stepSimulation()
         self._tick += 1
+        self._read()
+        self._end_stops()
+
+    def _end_stops(self) -> None:
+        """Put a joint that went past its range back on the limit (an inelastic end stop)."""
+        out = (self._q < self._lower) | (self._q > self._upper)
+        if not out.any():
+            return
+        for k in np.flatnonzero(out):
+            q = float(np.clip(self._q[k], self._lower[k], self._upper[k]))
+            outward = (self._qdot[k] < 0) if self._q[k] < self._lower[k] else (self._qdot[k] > 0)
+            self.client.resetJointState(self.body, self._index[k], q, 0.0 if outward else float(self._qdot[k]))
         self._read()
 
     def step_to(self, t: float) -> None:

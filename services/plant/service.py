@@ -145,7 +145,7 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
     if core.settings.clock == "lockstep":
         _lockstep(node, core, pubs, barrier, last)
     else:
-        late[0] = _realtime(node, core, pubs, last)
+        _realtime(node, core, pubs, last, late)
     node.log.info("stopped at frame %d: %d misses, %d late, %d stale, %d refused commands",
                   core.frame, barrier.misses, late[0], core.stale, len(core.refused))
     return 0
@@ -163,10 +163,13 @@ def _lockstep(node: Node, core: PlantCore, pubs: _Publishers, barrier: Barrier, 
     barrier.wait(core.frame - 1, core.settings.answer_timeout_s)
 
 
-def _realtime(node: Node, core: PlantCore, pubs: _Publishers, last: int | None) -> int:
-    """Keep sim time equal to wall time since start; returns the number of late frames."""
+_DRAIN_PER_FRAME = 1000  # events handled per frame at most when late (a flood must not stop the frames)
+
+
+def _realtime(node: Node, core: PlantCore, pubs: _Publishers, last: int | None, late: list[int]) -> None:
+    """Keep sim time equal to wall time since start, counting late frames in ``late[0]``
+    as they happen (the config reply reports it live)."""
     start = time.monotonic()
-    late = 0
     while not node.stopping and (last is None or core.frame < last):
         due = start + core.frame_time(core.frame)
         # Until the frame is due, handle commands and apply each at its own time.
@@ -178,8 +181,12 @@ def _realtime(node: Node, core: PlantCore, pubs: _Publishers, last: int | None) 
             wake = due if nxt is None else min(due, start + nxt)
             node.spin_once(max(0.0, wake - now))
             core.run_to(min(time.monotonic(), due) - start)
+        # A late frame skips the wait above: still take what has arrived (commands, config
+        # queries), or a plant that cannot keep up would never hear anyone again.
+        for _ in range(_DRAIN_PER_FRAME):
+            if node.stopping or not node.spin_once(0):
+                break
         now = time.monotonic()
         if now - due > core.period / 2:
-            late += 1
+            late[0] += 1
         pubs.publish(core.capture(time.time()), core)
-    return late

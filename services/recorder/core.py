@@ -93,8 +93,10 @@ class RecorderSettings:
         return self.max_bytes is not None or self.max_seconds is not None
 
     def path(self, index: int) -> Path:
-        """The name of the ``index``-th file of this recording."""
-        if not self.rotating:
+        """The name of the ``index``-th file of this recording. Without rotation the first
+        is the output itself; a later one (the plant's clock went back: a new run) is
+        ``<stem>_001.mcap``, … as with rotation, since a file is never overwritten."""
+        if not self.rotating and index == 0:
             return self.output
         return self.output.with_name(f"{self.output.stem}_{index:03d}{self.output.suffix}")
 
@@ -183,10 +185,14 @@ class Recorder:
         if self._epoch_ns is None:
             self._epoch_ns = self.settings.epoch_ns if self.settings.epoch_ns is not None \
                 else wall_ns - (t_ns or 0)
+        log_ns = self._epoch_ns + (t_ns if t_ns is not None else self._latest_t_ns)
+        if not 0 <= log_ns < 2**64:  # MCAP times are unsigned 64-bit ns
+            self.dropped[key] += 1
+            self.last_drop = f"{key}: t = {t} s puts it outside this recording's time range"
+            return False
         if t_ns is not None:
             self._latest_t_ns = t_ns
             self._max_t_ns = t_ns if self._max_t_ns is None else max(self._max_t_ns, t_ns)
-        log_ns = self._epoch_ns + (t_ns if t_ns is not None else self._latest_t_ns)
         self._rotate_for_duration(log_ns)
         out = self._open()
         out.write(entries_for(key, message, payload, log_ns), log_ns)

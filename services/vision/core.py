@@ -19,8 +19,10 @@ flow through the nonlinear lens, and for ``error_deg``, which is for display and
 scoring only. The learning side never sees the lens: it gets pixels.
 
 Flows are zero when they cannot be measured: on an eye's first frame, after a gap
-longer than ``max_dt`` or a clock that went backwards (the flow state is reset), and
-``target_flow`` when the target was not seen in both frames. When the rotation fit
+longer than ``max_dt``, shorter than ``min_dt`` (frames closer than any camera takes
+them: dividing by that gap gives nonsense) or a clock that went backwards (the flow
+state is reset), and ``target_flow`` when the target was not seen in both frames; a
+flow is clipped to what a message can carry (``MAX_FLOW``). When the rotation fit
 fails (fewer than ``min_inliers`` features agree), ``inlier_ratio`` is 0 and
 ``target_flow`` is the uncorrected centroid velocity. Background is taken to be at
 infinity: the parallax of a near target while the eye translates (the eyes sit off
@@ -41,7 +43,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from escher.schemas.messages import EYES, Frame, Scalar, TargetObservation
+from escher.schemas.messages import EYES, MAX_FLOW, Frame, Scalar, TargetObservation
 from escher.services.plant.lens import LensModel
 from escher.services.vision.egomotion import FlowTracker, ego_displacement
 from escher.services.vision.target import Blob, find_target
@@ -78,6 +80,7 @@ class VisionConfig(BaseModel):
     min_inliers: int = Field(6, ge=2, description="fewest inliers for a rotation")
     exclusion_px: float = Field(6.0, ge=0, description="margin around the target without features, px")
     max_dt: float = Field(0.25, gt=0, description="longest frame gap that still gives flow, s")
+    min_dt: float = Field(1e-3, gt=0, description="shortest frame gap that gives flow, s (1 kHz frames)")
     seed: int = Field(0, ge=0, description="seed of the feature re-seeding and RANSAC")
 
     def params(self) -> dict[str, Scalar]:
@@ -139,7 +142,7 @@ class VisionCore:
         blob = find_target(image, c.threshold, min_area=c.min_area, window=c.search_window, soft=c.soft)
         prev = self._prev
         dt = frame.t - prev.t if prev is not None else 0.0
-        if prev is not None and not 0.0 < dt <= c.max_dt:
+        if prev is not None and not c.min_dt <= dt <= c.max_dt:
             self.tracker.reset()
             prev = None
         rotation, tracked = None, 0
@@ -153,12 +156,12 @@ class VisionCore:
             # Self-motion (px/s) at the image centre and at the target's previous position.
             at = [self.center] + ([(prev_blob.x, prev_blob.y)] if prev_blob is not None else [])
             shift = ego_displacement(self.tracker.optics, rotation.matrix, np.array(at)) / dt
-            ego = (float(shift[0, 0]), float(shift[0, 1]))
+            ego = _clip_flow(shift[0])
         if blob is not None and prev_blob is not None:
             flow = np.array([blob.x - prev_blob.x, blob.y - prev_blob.y]) / dt
             if rotation is not None:
                 flow -= shift[1]
-            target_flow = (float(flow[0]), float(flow[1]))
+            target_flow = _clip_flow(flow)
         self._prev = _Previous(frame.t, image, blob)
         self.processed += 1
         return self._observation(frame, blob, target_flow, ego, tracked,
@@ -200,6 +203,11 @@ class VisionCore:
             return np.ascontiguousarray(pixels)
         code = cv2.COLOR_RGB2GRAY if frame.encoding == "rgb8" else cv2.COLOR_BGR2GRAY
         return cv2.cvtColor(np.ascontiguousarray(pixels).reshape(frame.height, frame.width, 3), code)
+
+
+def _clip_flow(flow: np.ndarray) -> tuple[float, float]:
+    x, y = np.clip(flow[:2], -MAX_FLOW, MAX_FLOW)
+    return float(x), float(y)
 
 
 @dataclass
