@@ -251,3 +251,27 @@ def test_the_recorder_process_drops_what_no_schema_reads_and_records_the_rest(ro
     report = Report(out)
     assert sorted((r.key, r.payload) for r in read_messages(out, report)) == sorted(good)
     assert report.complete
+
+
+def test_a_realtime_plant_that_falls_behind_still_hears_commands_and_queries(router, tmp_path):
+    """At 1000 frames a second every frame is late (rendering alone takes longer): the plant
+    must still apply commands and answer its config queryable, and say how late it is."""
+    svc = Service(router, tmp_path, "plant", "plant", "--clock", "realtime", "--fps", "1000",
+                  "--stimulus", "fixed_light")
+    states = Collect(svc.bus, svc.key(keys.JOINTS), JointState)
+    try:
+        for _ in range(200):  # a plant this late never answered (a late frame skipped its events)
+            first = svc.config()
+            if first.params["late"] > 0:  # counted as it happens, not only at exit
+                break
+            time.sleep(0.05)  # polling a counter that is still rising
+        assert first.ok and first.params["late"] > 0, first.params
+        applied = first.params["applied"]
+        svc.put(keys.command("tilt"), codec.encode(JointCommand(t=0.0, frame=0, joint="tilt", kind="position",
+                                                                value=0.3)))
+        assert states.wait(lambda s: any(abs(x.joints["tilt"].q - 0.3) < 1e-3 for x in s)), "the command never acted"
+        later = svc.config()
+        assert later.params["applied"] == applied + 1 and later.params["late"] > first.params["late"]
+    finally:
+        code = svc.stop()
+    assert code == 0, svc.output()
