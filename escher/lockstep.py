@@ -7,16 +7,27 @@ live participant has sent a command for frame k, or a wall-clock timeout passes
 (counted as a miss, never silent). Several frames may be open at once (the plant
 captures ahead of its answers, see :mod:`escher.services.plant.core`). A participant that
 dies withdraws its token (at once on SIGKILL, when its link closes), so the plant stops
-waiting for it instead of timing out on every frame.
+waiting for it instead of timing out on every frame. A participant that joins (or comes
+back after a restart) is waited for from the next frame the plant opens: it cannot
+answer frames published before it subscribed.
+
+The lockstep clock also stops while the router is away: once the router's token
+``alive/router`` has been seen, its disappearance means nobody can hear the plant, so
+:meth:`Barrier.hold_while_router_away` holds the clock until the router is back and
+every service that was alive before has come back too (clients reconnect on their own),
+instead of simulating time that nobody observes.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 from escher.node import Node
 
 PARTICIPANTS = "lockstep/*/*"
+ALIVE = "alive/*"
+ROUTER = "router"
 
 
 def participant_key(joint: str, service: str) -> str:
@@ -30,31 +41,62 @@ def declare_participant(node: Node, joint: str) -> None:
 
 @dataclass
 class Barrier:
-    """Tracks live participants (per joint) and the answers for the current frame."""
+    """Tracks live participants (per joint) and the answers for the open frames."""
 
     node: Node
-    participants: dict[str, set[str]] = field(default_factory=dict)  # joint -> services
+    # joint -> service -> the first frame it must answer (the next frame opened after it
+    # joined: frames published before it subscribed never reached it)
+    participants: dict[str, dict[str, int]] = field(default_factory=dict)
     answered: dict[int, set[str]] = field(default_factory=dict)  # open frame -> joints answered
     misses: int = 0
+    alive: set[str] = field(default_factory=set)  # services with an alive/<service> token
+    router_seen: bool = False
+    router_up: bool = False
+    router_outages: int = 0
+    _next: int = 0  # the next frame to be opened
+    _router_lost: bool = False  # the router's token went away since the last check
+    # who was there when the last frame was opened (the router up): who must come back
+    _steady: tuple[set[str], dict[str, set[str]]] = field(default_factory=lambda: (set(), {}))
 
     def __post_init__(self) -> None:
         self.node.watch(PARTICIPANTS, self._on_token)
+        self.node.watch(ALIVE, self._on_alive)
 
     def _on_token(self, key: str, alive: bool) -> None:
         joint, service = key.split("/")[-2:]
-        services = self.participants.setdefault(joint, set())
-        (services.add if alive else services.discard)(service)
+        services = self.participants.setdefault(joint, {})
+        if alive:
+            services.setdefault(service, self._next)
+        else:
+            services.pop(service, None)
         if not services:
             del self.participants[joint]
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        service = key.rsplit("/", 1)[-1]
+        (self.alive.add if alive else self.alive.discard)(service)
+        if service == ROUTER:
+            self._router_lost |= self.router_seen and self.router_up and not alive
+            self.router_seen |= alive
+            self.router_up = alive
 
     @property
     def joints(self) -> set[str]:
         """Joints with at least one live participant."""
         return set(self.participants)
 
+    def required(self, frame: int) -> set[str]:
+        """Joints whose answer ``frame`` waits for: a live participant joined before it."""
+        return {j for j, services in self.participants.items()
+                if any(first <= frame for first in services.values())}
+
     def open(self, frame: int) -> None:
         """A frame was published: its answers are now expected."""
         self.answered.setdefault(frame, set())
+        self._next = max(self._next, frame + 1)
+        if self.router_up:
+            self._steady = (self.alive - {ROUTER, self.node.service},
+                            {j: set(s) for j, s in self.participants.items()})
 
     def answer(self, joint: str, frame: int) -> bool:
         """Record a command; True if it answers an open frame."""
@@ -65,19 +107,49 @@ class Barrier:
 
     def complete(self, through: int) -> bool:
         """Every open frame up to ``through`` is answered by every live participant."""
-        joints = self.joints
-        return all(joints <= got for f, got in self.answered.items() if f <= through)
+        return all(self.required(f) <= got for f, got in self.answered.items() if f <= through)
 
     def wait(self, through: int, timeout: float) -> bool:
         """Spin until frames up to ``through`` are answered, or ``timeout`` (a miss per
         unanswered frame); then close those frames (a later answer to them is stale)."""
         done = self.node.spin(lambda: self.complete(through), timeout=timeout)
         for f in sorted(f for f in self.answered if f <= through):
-            missing = sorted(self.joints - self.answered.pop(f))
+            missing = sorted(self.required(f) - self.answered.pop(f))
             if missing and not self.node.stopping:
                 self.misses += 1
                 self.node.log.warning("frame %d: no command from %s within %.2f s", f, missing, timeout)
         return done
+
+    def hold_while_router_away(self, rejoin_timeout: float) -> bool:
+        """If the router has gone since the last call (its token, once seen, went away),
+        hold the clock until it is back, then until every service and participant that was
+        there when the last frame was opened has come back (or ``rejoin_timeout`` wall s;
+        those missing are logged). True if it held."""
+        while self.node.spin_once(0):  # events already queued (the router's token may be among them)
+            pass
+        if not self._router_lost or self.node.stopping:
+            return False
+        self._router_lost = False
+        services, joints = self._steady
+        self.router_outages += 1
+        self.node.log.warning("the router is gone: holding the lockstep clock at frame %d", self._next)
+        started = time.monotonic()
+        self.node.spin(lambda: self.router_up)
+        if self.node.stopping:
+            return True
+
+        def back() -> bool:
+            return services <= self.alive and all(
+                s <= set(self.participants.get(j, ())) for j, s in joints.items())
+
+        if not self.node.spin(back, timeout=rejoin_timeout) and not self.node.stopping:
+            missing = sorted(services - self.alive) + sorted(
+                f"{j}/{x}" for j, s in joints.items() for x in s - set(self.participants.get(j, ())))
+            self.node.log.warning("after the router came back, %s did not return within %.0f s",
+                                  missing, rejoin_timeout)
+        self.node.log.warning("the router is back after %.1f s: the clock goes on from frame %d",
+                              time.monotonic() - started, self._next)
+        return True
 
 
 class FrameAssembler:

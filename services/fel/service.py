@@ -5,7 +5,8 @@ its own joint) and memory prototypes for its joint; publishes its joint's comman
 diagnostics every frame. It never hears the other controllers: coordination comes
 through the body. Weights are checkpointed atomically every ``--checkpoint-every``
 seconds and on shutdown, and restored on start, so a restarted controller keeps what
-it learned (delete the checkpoint to start from scratch).
+it learned (delete the checkpoint to start from scratch); the config reply's
+``restored_updates`` says how many learning updates the start brought back (0: none).
 """
 
 from __future__ import annotations
@@ -83,6 +84,9 @@ def run(node: Node, args: argparse.Namespace) -> int:
     if path is not None and path.is_file():
         controller.restore(path)
         node.log.info("restored %s (%d updates, mode %s)", path, controller.net.updates, controller.mode)
+    elif path is not None:
+        node.log.info("no checkpoint at %s: starting from initial weights", path)
+    restored = controller.net.updates  # what a restart brought back (0: started afresh)
     controller.schedule(args.schedule)
     gather = FrameGather(args.joint)
     command = node.publisher(keys.command(args.joint), JointCommand)
@@ -107,7 +111,8 @@ def run(node: Node, args: argparse.Namespace) -> int:
     for eye in gather.eyes:
         node.subscribe(keys.target(eye), TargetObservation, lambda m: answer(gather.add_observation(m)))
     node.subscribe(keys.prototype(args.joint), Prototype, controller.play)
-    node.serve_config(lambda: (controller.mode, controller.config()), set_config)
+    node.serve_config(lambda: (controller.mode, {**controller.config(), "restored_updates": restored}),
+                      set_config)
     declare_participant(node, args.joint)
     node.ready()
     last_save = time.monotonic()

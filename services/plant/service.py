@@ -3,8 +3,10 @@
 Publishes, per frame: ``clock``, ``plant/joints``, ``plant/truth`` (scoring only),
 ``plant/camera/left`` and ``plant/camera/right``; takes ``joint/*/command``. In
 lockstep it waits for every live participant (:mod:`escher.lockstep`) to answer each
-frame (or ``--answer-timeout``, a counted miss); in realtime it keeps the wall clock
-and counts late frames. ``--frames``/``--duration`` bound a run (exit 0 at the end).
+frame (or ``--answer-timeout``, a counted miss), and holds its clock while the router
+is away (see :mod:`escher.lockstep`); in realtime it keeps the wall clock (a head does
+not stop for its network: the watchdog holds joints whose commands stopped) and counts
+late frames. ``--frames``/``--duration`` bound a run (exit 0 at the end).
 """
 
 from __future__ import annotations
@@ -125,7 +127,7 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
         return core.settings.clock, {
             "frame": core.frame, "fps": core.settings.frame_rate_hz, "delay_s": core.settings.delay_s,
             "misses": barrier.misses, "late": late[0], "applied": core.applied, "stale": core.stale,
-            "refused": len(core.refused),
+            "refused": len(core.refused), "router_outages": barrier.router_outages,
         }
 
     def set_config(mode, params):
@@ -143,7 +145,7 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
                   core.settings.frame_rate_hz, core.settings.delay_s * 1e3,
                   core.driver.scenario.name, core.driver.scenario.seed)
     if core.settings.clock == "lockstep":
-        _lockstep(node, core, pubs, barrier, last)
+        _lockstep(node, core, pubs, barrier, last, args.startup_timeout)
     else:
         _realtime(node, core, pubs, last, late)
     node.log.info("stopped at frame %d: %d misses, %d late, %d stale, %d refused commands",
@@ -151,10 +153,13 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
     return 0
 
 
-def _lockstep(node: Node, core: PlantCore, pubs: _Publishers, barrier: Barrier, last: int | None) -> None:
+def _lockstep(node: Node, core: PlantCore, pubs: _Publishers, barrier: Barrier, last: int | None,
+              rejoin_timeout: float) -> None:
     while not node.stopping and (last is None or core.frame < last):
         k = core.frame
         barrier.wait(core.needed_before(k), core.settings.answer_timeout_s)
+        # No router, nobody hears the frames: hold the clock until it and the services are back.
+        barrier.hold_while_router_away(rejoin_timeout)
         if node.stopping:
             break
         barrier.open(k)

@@ -105,7 +105,7 @@ def run(node: Node, args: argparse.Namespace) -> int:
     handles = [node.bus.subscribe(expr, on_sample) for expr in recorder.settings.keys]
     node.serve_config(get_config, set_config)
     node.ready()
-    node.log.info("recording %s to %s", " ".join(recorder.settings.keys), recorder.settings.path(0))
+    node.log.info("recording %s to %s", " ".join(recorder.settings.keys), recorder.next_path)
     try:
         _spin(node, args, recorder)
     finally:

@@ -178,3 +178,14 @@ def test_a_newer_version_than_the_reader_is_refused_with_a_reason(tmp_path: Path
              "clock": "lockstep", "period": 0.1, "wall": 0.0}
     recorder = record(tmp_path / "new.mcap", [(f"escher/{HEAD}/clock", json.dumps(newer).encode())])
     assert recorder.dropped and "newer than this reader" in recorder.last_drop
+
+
+def test_a_restarted_rotating_recorder_continues_after_the_files_there(tmp_path: Path):
+    """A recorder killed and restarted by its launcher must not stop at its own old file."""
+    first = record(tmp_path / "r.mcap", samples()[:3], max_bytes=10**9)
+    (tmp_path / "r_007.mcap").write_bytes(b"precious")  # left by an earlier life, say
+    second = record(tmp_path / "r.mcap", samples()[:3], max_bytes=10**9)
+    assert first.closed_files == [tmp_path / "r_000.mcap"]
+    assert second.closed_files == [tmp_path / "r_008.mcap"]
+    assert (tmp_path / "r_007.mcap").read_bytes() == b"precious"
+    assert len(list(read_messages(second.closed_files[0], Report(second.closed_files[0])))) == 3

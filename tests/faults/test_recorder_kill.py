@@ -1,0 +1,95 @@
+"""SIGKILL the recorder mid-run: what it had written survives up to its open chunk, the
+launcher restarts it, and the new life records in the next file of the sequence.
+
+tests/recorder/test_recorder_service.py shows a killed recorder's files read up to the
+last full chunk; this is the same fault inside a running head under the launcher, with
+the loss measured against what was published. The plant is paused (SIGSTOP) while the
+recorder is killed, so that what the recorder had received is known exactly: the loss
+of the kill itself is then exactly the open chunk, apart from what was published while
+no recorder was running (the outage, counted separately).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+from escher.services.recorder.read import Report, read_messages
+from fault_support import HeadStack, Probe, Tape, per_key, wait_until
+
+from escher.node import query_config
+
+CHUNK = 65536
+
+
+@pytest.mark.timeout(300)
+def test_a_killed_recorder_loses_at_most_its_open_chunk_and_goes_on(stack: HeadStack):
+    stack.recorder_args = f"--chunk-size {CHUNK} --flush-interval 0"
+    stack.up()
+    probe = Probe(stack.bus, stack.head)
+    tape = Tape(stack.bus, stack.head)
+    plant = stack.state()["plant"]["pid"]
+    try:
+        probe.wait_frame(300)
+        os.kill(plant, signal.SIGSTOP)  # quiet: nothing new is published
+        try:
+            counts = [-1]
+
+            def settled() -> bool:  # the recorder's count has stopped moving
+                done = query_config(stack.bus, stack.head, "recorder").params["messages"]
+                counts.append(done)
+                return counts[-1] == counts[-2]
+
+            wait_until(settled, 30, "the recorder to write what it has received", poll=0.3)
+            received = tape.snapshot()  # exactly what the recorder had received
+            stack.kill("recorder")
+        finally:
+            os.kill(plant, signal.SIGCONT)
+        stack.restarted("recorder", 1)
+        restarted_at = len(tape.snapshot())
+        probe.wait_frame(probe.frame + 90)
+    finally:
+        probe.close()
+        tape.close()
+        stack.down()
+    heard = tape.snapshot()
+    files = stack.recordings()
+    assert [f.name for f in files] == ["run_000.mcap", "run_001.mcap"], files
+    first, second = (Report(f) for f in files)
+    life1 = [(r.key, r.payload) for r in read_messages(files[0], first)]
+    life2 = [(r.key, r.payload) for r in read_messages(files[1], second)]
+    # The killed file has no footer but reads up to its last closed chunk; the file of
+    # the second life was closed by `down` and is complete.
+    assert not first.complete and "without a footer" in first.stopped
+    assert second.complete and not second.problems
+    # Life 1: per key, an exact prefix of what was published; the rest of what it had
+    # received was in its open chunk.
+    # (The test started hearing after the recorder: align on the first message it heard.)
+    got, sent = per_key(life1), per_key(received)
+    assert set(got) == set(sent)
+    lost = []
+    for key, payloads in sent.items():
+        mine = got[key]
+        mine = mine[mine.index(payloads[0]):] if payloads[0] in mine else []
+        assert mine == payloads[:len(mine)], key
+        lost += payloads[len(mine):]
+    lost_bytes = sum(len(p) for p in lost)
+    assert 0 < lost_bytes <= CHUNK, f"lost {len(lost)} messages, {lost_bytes} B"
+    # Life 2: per key, one contiguous run of what was published, nothing missing inside
+    # (as far as the test heard: it stopped listening before the recorder stopped).
+    heard_by_key = per_key(heard)
+    for key, payloads in per_key(life2).items():
+        ref = heard_by_key[key]
+        start = ref.index(payloads[0])
+        overlap = min(len(payloads), len(ref) - start)
+        assert overlap > 30 and ref[start:start + overlap] == payloads[:overlap], key
+    # What nobody recorded: the open chunk, and what was published while no recorder ran.
+    recorded = set(life1) | set(life2)
+    outage = [item for item in heard[len(received):] if item not in recorded]
+    frames = lambda items: sum(k.endswith("/clock") for k, _ in items)
+    print(f"recorder kill: {len(life1)} messages survived in run_000.mcap; the open chunk lost "
+          f"{len(lost)} messages ({lost_bytes} B of a {CHUNK} B chunk); {len(outage)} messages "
+          f"({frames(outage)} frames) were published while no recorder ran (of "
+          f"{restarted_at - len(received)} before ps saw it healthy); {len(life2)} recorded in "
+          "run_001.mcap")

@@ -1,0 +1,58 @@
+"""SIGKILL the router mid-run: the launcher restarts it, every client reconnects on its
+own (Zenoh's client retry), the liveliness tokens come back, and the loop resumes.
+
+Nothing learned is lost (the weights live in the controllers, which never stop). The
+lockstep plant holds its clock while the router is away (:mod:`escher.lockstep`), so
+no simulated time passes unobserved: no joint is ever held by the watchdog, and the
+recording lacks only the frames that were in flight when the router died.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from escher.schemas.messages import JOINTS
+from fault_support import HeadStack, Probe, load_series
+
+from escher.node import query_config
+
+LEARN_S = 10.0
+
+
+@pytest.mark.timeout(300)
+def test_a_killed_router_is_restarted_and_the_head_resumes(stack: HeadStack):
+    stack.up()
+    probe = Probe(stack.bus, stack.head)
+    try:
+        probe.wait_frame(int(LEARN_S * 30))
+        before = {j: query_config(stack.bus, stack.head, f"fel-{j}").params for j in JOINTS}
+        stack.kill("router")
+        killed_at = probe.frame
+        stack.restarted("router", 1)
+        probe.wait_frame(killed_at + 90, timeout=120)  # the test's own client reconnected too
+        for name in stack.state():
+            stack.restarted(name, 1 if name == "router" else 0)  # every token is back
+        after = {j: query_config(stack.bus, stack.head, f"fel-{j}").params for j in JOINTS}
+        plant = query_config(stack.bus, stack.head, "plant").params
+        ps = stack.ps()
+    finally:
+        probe.close()
+        stack.down()
+    assert {name: row["restarts"] for name, row in ps.items()} == \
+        {name: int(name == "router") for name in ps}
+    # The controllers kept their weights and went on learning.
+    for j in JOINTS:
+        assert after[j]["updates"] >= before[j]["updates"] and after[j]["restored_updates"] == 0, j
+    assert all(after[j]["updates"] > before[j]["updates"] for j in JOINTS if j != "pan")
+    assert plant["router_outages"] == 1
+    series = load_series(stack.recordings())
+    missing = np.flatnonzero(~series.truth)
+    # The plant held its clock: sim time did not run on while nobody could hear it.
+    for joint in JOINTS:  # (every joint is held until its first command applies, at frame 2)
+        assert not series.held[joint][3:].any(), f"{joint} was held by the watchdog"
+    unanswered = {j: int((~series.commanded[j] & series.truth).sum()) for j in JOINTS}
+    print(f"router outage: plant held its clock at frame ~{killed_at}; frames missing from the "
+          f"recording: {missing.tolist()}; frames without a command: {unanswered}; "
+          f"lockstep misses {plant['misses']}")
+    assert missing.size <= 4
+    assert all(n <= 6 for n in unanswered.values())

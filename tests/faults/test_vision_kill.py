@@ -1,0 +1,106 @@
+"""SIGKILL vision mid-run: the launcher restarts it, observations resume, tracking
+recovers, and nothing learned is lost (the controllers never stopped).
+
+In lockstep no controller can answer a frame without its observations, so while vision
+is down the plant waits out its answer timeout on each frame it publishes (a counted
+miss): the frames published during the outage are the ones without observations and
+without commands. Vision keeps no learned state (its flow starts afresh on the first
+frame back).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from escher.schemas.messages import JOINTS
+from escher.services.fel.signals import JOINT_EYES
+from fault_support import HeadStack, Probe, load_series, outages, recovery
+
+from escher.node import query_config
+
+LEARN_S = 10.0
+AFTER_S = 5.0
+
+
+@pytest.mark.timeout(300)
+def test_a_killed_vision_is_restarted_and_the_loop_resumes(stack: HeadStack):
+    stack.up()
+    probe = Probe(stack.bus, stack.head)
+    try:
+        probe.wait_frame(int(LEARN_S * 30))
+        before = {j: query_config(stack.bus, stack.head, f"fel-{j}").params["updates"] for j in JOINTS}
+        seen = len(probe.observations["left"])
+        stack.kill("vision")
+        stack.restarted("vision", 1)
+        probe.wait(lambda p: len(p.observations["left"]) > seen + 30, 120, "observations to resume")
+        probe.wait_frame(probe.observations["left"][-1] + int(AFTER_S * 30))
+        after = {j: query_config(stack.bus, stack.head, f"fel-{j}").params["updates"] for j in JOINTS}
+        plant = query_config(stack.bus, stack.head, "plant").params
+        ps = stack.ps()
+    finally:
+        probe.close()
+        stack.down()
+    assert all(ps[name]["restarts"] == 0 for name in ps if name.startswith("ctl-")), ps
+    series = load_series(stack.recordings())
+    gaps = outages(series.observed["left"] & series.observed["right"])  # (vision may die between eyes)
+    assert len(gaps) == 1, gaps
+    (fault, back), = gaps
+    lost = back - fault
+    # Frames of the outage: published (their ground truth is recorded), never observed,
+    # so never answered by any controller.
+    assert series.truth[fault:back].all()
+    for joint in JOINTS:  # a controller answers a frame exactly when its eyes' observations came
+        needs = np.logical_and.reduce([series.observed[e] for e in JOINT_EYES[joint]])
+        window = slice(fault - 30, back + 30)
+        assert np.array_equal(series.commanded[joint][window], needs[window]), joint
+        assert series.commanded[joint][back:back + 30].all(), f"{joint} answers again"
+    # No learned state lost: the controllers went on learning from where they were.
+    learning = [j for j in JOINTS if j != "pan"]  # pan is held in this head
+    assert all(after[j] > before[j] for j in learning), (before, after)
+    error = (series.ecc["left"] + series.ecc["right"]) / 2
+    rec = recovery(error, fault, back, series.frames)
+    print(f"vision outage: {lost} frames without observations ({lost / 30:.2f} s sim), "
+          f"{plant['misses']} lockstep misses; tracking (true eccentricity, mean of the eyes) "
+          f"back in the fovea after {rec.reacquired_s:.2f} s, under its pre-fault level "
+          f"({rec.level:.2f} deg) after {rec.recovered_s:.2f} s (peak {rec.peak:.2f} deg)")
+    assert 1 <= lost <= plant["misses"] + 2
+    assert rec.reacquired_s <= 2.0 and rec.recovered_s <= 2.0
+
+
+def _longest_gap(observed: np.ndarray) -> tuple[int, int]:
+    gaps = outages(observed)
+    assert gaps, "vision never stopped answering"
+    return max(gaps, key=lambda g: g[1] - g[0])
+
+
+@pytest.mark.timeout(300)
+def test_in_realtime_a_vision_outage_holds_every_joint_until_vision_is_back(stack: HeadStack):
+    """On the wall clock the head does not wait for vision: the frames of the outage go
+    unobserved, every controller falls silent, and the watchdog holds all four joints
+    until vision is back. (Realtime on a shared machine also drops frames of its own;
+    only what the outage must do is asserted, and the count is reported.)"""
+    stack.clock = "realtime"
+    stack.up()
+    probe = Probe(stack.bus, stack.head)
+    try:
+        probe.wait_frame(int(LEARN_S * 30))
+        seen = len(probe.observations["left"])
+        stack.kill("vision")
+        stack.restarted("vision", 1)
+        probe.wait(lambda p: len(p.observations["left"]) > seen + 30, 120, "observations to resume")
+        probe.wait_frame(probe.frame + 60)
+    finally:
+        probe.close()
+        stack.down()
+    series = load_series(stack.recordings())
+    fault, back = _longest_gap(series.observed["left"] & series.observed["right"])
+    lost = back - fault
+    assert lost >= 15, f"the outage lasted {lost} frames only"  # a restart takes > 0.5 s
+    assert series.truth[fault:back].mean() > 0.9, "the plant kept its clock through the outage"
+    for joint in JOINTS:
+        assert not series.commanded[joint][fault + 2:back].any(), joint
+        assert series.held[joint][fault + 9:back].all(), f"{joint} not held by the watchdog"
+        assert series.commanded[joint][back:].mean() > 0.8, f"{joint} answers again"
+        assert series.held[joint][back + 9:].mean() < 0.5, f"{joint} released"
+    print(f"realtime vision outage: {lost} frames ({lost / 30:.1f} s) without observations, "
+          f"every joint held from frame {fault + 7} to {back}")
