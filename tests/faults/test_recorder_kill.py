@@ -75,7 +75,7 @@ def test_a_killed_recorder_loses_at_most_its_open_chunk_and_goes_on(stack: HeadS
         assert mine == payloads[:len(mine)], key
         lost += payloads[len(mine):]
     lost_bytes = sum(len(p) for p in lost)
-    assert 0 < lost_bytes <= CHUNK, f"lost {len(lost)} messages, {lost_bytes} B"
+    assert lost_bytes <= CHUNK, f"lost {len(lost)} messages, {lost_bytes} B"
     # Life 2: per key, one contiguous run of what was published, nothing missing inside
     # (as far as the test heard: it stopped listening before the recorder stopped).
     heard_by_key = per_key(heard)

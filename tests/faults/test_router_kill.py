@@ -56,3 +56,42 @@ def test_a_killed_router_is_restarted_and_the_head_resumes(stack: HeadStack):
           f"lockstep misses {plant['misses']}")
     assert missing.size <= 4
     assert all(n <= 6 for n in unanswered.values())
+
+
+@pytest.mark.timeout(300)
+def test_in_realtime_a_router_outage_costs_its_frames_and_the_head_resumes(stack: HeadStack):
+    """On the wall clock the plant keeps time without its router (publishing into the
+    void does not block it: nobody is subscribed), so the outage's frames are lost to
+    everyone, the recorder included; once the router is back every client reconnects
+    and the head goes on learning with the weights it had."""
+    stack.clock = "realtime"
+    stack.up()
+    probe = Probe(stack.bus, stack.head)
+    try:
+        probe.wait_frame(int(LEARN_S * 30))
+        before = {j: query_config(stack.bus, stack.head, f"fel-{j}").params for j in JOINTS}
+        stack.kill("router")
+        killed_at = probe.frame
+        stack.restarted("router", 1)
+        probe.wait_frame(killed_at + 90, timeout=120)
+        for name in stack.state():
+            stack.restarted(name, 1 if name == "router" else 0)
+        probe.wait_frame(probe.frame + 60)
+        after = {j: query_config(stack.bus, stack.head, f"fel-{j}").params for j in JOINTS}
+        plant = query_config(stack.bus, stack.head, "plant").params
+    finally:
+        probe.close()
+        stack.down()
+    assert plant["router_outages"] == 0, "a realtime plant never holds its clock"
+    assert all(after[j]["updates"] > before[j]["updates"] for j in JOINTS if j != "pan")
+    series = load_series(stack.recordings())
+    missing = np.flatnonzero(~series.truth[killed_at - 30:]) + killed_at - 30
+    assert missing.size >= 10, f"only {missing.size} frames missing: was the router away?"
+    last = int(missing[-1])
+    for joint in JOINTS:
+        assert series.commanded[joint][last + 30:].mean() > 0.8, f"{joint} answers again"
+        assert series.held[joint][last + 30:].mean() < 0.2, f"{joint} released by the watchdog"
+    held_after = {j: int(series.held[j][last + 1:last + 30].sum()) for j in JOINTS}
+    print(f"realtime router outage: frames {int(missing[0])}..{last} ({missing.size} frames, "
+          f"{missing.size / 30:.1f} s) missing from the recording; frames still held by the "
+          f"watchdog in the second after: {held_after}")
