@@ -57,6 +57,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     _stop_on_sigterm()
 
     doc: dict[str, Any] = suite.run(quick=args.quick, only=args.only, log=log)
+    seconds = doc["total_seconds"]
     if args.merge and args.out.is_file():
         doc = suite.merge(json.loads(args.out.read_text()), doc)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -69,7 +70,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     rh = doc["results"].get("realtime_heads")
     if rh and "realtime_heads" in doc["seconds"]:  # measured in this run
         print(f"heads held in realtime: {rh['held']}{' (the cap; more may hold)' if rh['capped'] else ''}")
-    print(f"wrote {args.out} and {doc_path} in {doc['total_seconds']} s")
+    print(f"wrote {args.out} and {doc_path} in {seconds} s")
     return 1 if doc["errors"] else 0
 
 

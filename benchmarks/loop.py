@@ -404,6 +404,7 @@ def _realtime_heads_once(n: int, duration: float) -> dict:
         "heads": heads_, "held": all(s["held"] for s in heads_.values()),
         "common_window_s": round(end - start, 2), "load_average_start": load,
         "machine_busy_cores": round((busy1 - busy0) / span, 2),
+        "own_cores": round((own1 - own0) / span, 2),  # this stack's processes and the observer
         "others_busy_cores_at_most": round(max(0.0, (busy1 - busy0) - (own1 - own0)) / span, 2),
         "stolen_cores": round((steal1 - steal0) / span, 2),
     }

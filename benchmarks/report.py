@@ -121,14 +121,15 @@ def _realtime_heads(rh: dict[str, Any] | None) -> list[str]:
         + (" The machine was busy when it started, so the count is pessimistic." if load[0] >= 1.0 else ""),
         "",
         ("| heads | held | per head: Hz / % late / % answered | load (1 min) at start | busy cores "
-         "| others' cores (at most) | stolen |"),
-        "|---|---|---|---|---|---|---|",
+         "| the heads' cores | others' cores (at most) | stolen |"),
+        "|---|---|---|---|---|---|---|---|",
     ]
     for n, run in rh["runs"].items():
         per = "; ".join(f"{s['frame_rate_hz']:.2f} / {s['late_share_pct']:g} / {s['answered_pct']:g}"
                         for s in run["heads"].values())
         lines.append(f"| {n} | {'yes' if run['held'] else '**no**'} | {per} | {run['load_average_start'][0]:.2f} | "
-                     f"{run['machine_busy_cores']} | {run['others_busy_cores_at_most']} | {run['stolen_cores']} |")
+                     f"{run['machine_busy_cores']} | {run.get('own_cores', '–')} | {run['others_busy_cores_at_most']} | "
+                     f"{run['stolen_cores']} |")
     lines.append("")
     held = f"heads held in realtime: {rh['held']}"
     if rh["capped"]:
