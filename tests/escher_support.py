@@ -17,6 +17,19 @@ from escher.bus import ZenohBus
 from escher.zconf import ZenohSettings
 
 
+def poll_until(condition, timeout: float, what: str, poll: float = 0.05):
+    """Poll ``condition`` until it returns something truthy, and return that; fail the
+    test on timeout. Only for things with no change event (a state file, a counter)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(poll)
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))

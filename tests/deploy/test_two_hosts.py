@@ -7,6 +7,7 @@ crosses the link. Each host is started with its own `escher up --host NAME --rou
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -15,8 +16,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
-import pytest
-from escher_support import escher_command, free_port
+from escher_support import escher_command, free_port, poll_until
 from netns import Host, Link, two_hosts
 
 from escher import security
@@ -104,19 +104,16 @@ def test_closed_loop_learns_across_the_link_as_on_one_host(tmp_path: Path) -> No
 
 def _wait_state(state_dir: Path, project: str, ready, timeout: float = 120.0) -> dict:
     """Poll the launcher's state file (written on every change) until ``ready(services)``."""
-    import json
-
     path = state_dir / project / "state.json"
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+
+    def services() -> dict | None:
         try:
-            services = json.loads(path.read_text())["services"]
-            if ready(services):
-                return services
+            found = json.loads(path.read_text())["services"]
         except (OSError, ValueError, KeyError):
-            pass
-        time.sleep(0.2)  # a file has no change event to wait on portably
-    pytest.fail(f"{project}: state not reached within {timeout} s")
+            return None
+        return found if ready(found) else None
+
+    return poll_until(services, timeout, f"{project}: {path}")
 
 
 def test_head_holds_while_the_link_is_down_and_resumes(tmp_path: Path) -> None:

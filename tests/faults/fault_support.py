@@ -17,7 +17,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 import uuid
 from collections import defaultdict
 from collections.abc import Callable
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from escher_support import poll_until
 from escher.schemas.codec import decode, decode_any
 from escher.schemas.messages import (
     EYES,
@@ -55,14 +55,7 @@ CONTROLLERS = {joint: service_name(joint) for joint in JOINTS}  # joint -> stack
 
 def wait_until(condition: Callable[[], object], timeout: float, what: str, poll: float = 0.05) -> object:
     """Poll ``condition`` (a state file, a counter: things without a change event)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(poll)
+    return poll_until(condition, timeout, what, poll)
 
 
 def head_run(seed: int = 1, duration_s: float = 600.0, light: SmoothLight | None = None) -> Run:

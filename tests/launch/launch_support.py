@@ -10,12 +10,11 @@ import os
 import socket
 import subprocess
 import sys
-import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-import pytest
+from escher_support import poll_until
 
 CHILD = Path(__file__).with_name("child.py")
 
@@ -29,14 +28,7 @@ def free_port() -> int:
 
 def wait_for(condition: Callable[[], object], timeout: float = 15.0, what: str = "") -> object:
     """Poll ``condition`` until it returns something truthy; fail the test on timeout."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what or condition}")
-        time.sleep(0.05)
+    return poll_until(condition, timeout, what or str(condition))
 
 
 class StackRun:
