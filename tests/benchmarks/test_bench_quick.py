@@ -11,6 +11,7 @@ import subprocess
 import sys
 
 import pytest
+from test_bench_realtime_heads import check_quick_realtime_heads
 
 FIGURES = {
     "lockstep_speed", "messaging_floor", "realtime_rate", "realtime_late", "latency_p50", "latency_p99",
@@ -44,3 +45,4 @@ def test_quick_bench_reports_every_figure(tmp_path):
     report = out.with_suffix(".md").read_text()
     assert "| figure | ESCHeR | goal | measured | met? |" in report
     assert machine["cpu_model"] in report
+    check_quick_realtime_heads(doc, proc.stdout, out)

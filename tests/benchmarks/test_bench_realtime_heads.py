@@ -8,10 +8,7 @@ checked on synthetic data.
 
 from __future__ import annotations
 
-import json
 import re
-import subprocess
-import sys
 
 import pytest
 
@@ -73,13 +70,9 @@ def test_merge_replaces_only_the_benchmarks_run_again():
         suite.merge({**old, "quick": True}, new)
 
 
-@pytest.mark.timeout(300)
-def test_quick_realtime_heads_reports_per_head(tmp_path):
-    out = tmp_path / "results.json"
-    proc = subprocess.run([sys.executable, "-m", "escher.benchmarks", "--quick", "--only", "realtime_heads",
-                           "--out", str(out)], capture_output=True, text=True, timeout=280, check=False)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
-    doc = json.loads(out.read_text())
+def check_quick_realtime_heads(doc: dict, stdout: str, out) -> None:
+    """The quick run's realtime_heads part (called by test_bench_quick, which runs the
+    whole quick suite once: a second run of this benchmark alone would cost as much)."""
     rh = doc["results"]["realtime_heads"]
     assert rh["max_heads"] == suite.PLAN["realtime_heads"][0]["max_heads"]
     counts = [int(n) for n in rh["runs"]]
@@ -101,7 +94,7 @@ def test_quick_realtime_heads_reports_per_head(tmp_path):
     assert all(verdicts[:-1]) and rh["held"] == (counts[-1] if verdicts[-1] else counts[-1] - 1)
     fig = doc["figures"]["realtime_heads"]
     assert fig["value"] == rh["held"] and fig["unit"] == "heads"
-    m = re.search(r"^heads held in realtime: (\d+)", proc.stdout, re.MULTILINE)
-    assert m and int(m.group(1)) == rh["held"], proc.stdout
+    m = re.search(r"^heads held in realtime: (\d+)", stdout, re.MULTILINE)
+    assert m and int(m.group(1)) == rh["held"], stdout
     text = out.with_suffix(".md").read_text()
     assert "Several heads in realtime" in text and f"heads held in realtime: {rh['held']}" in text

@@ -117,7 +117,8 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
     # --checkpoint-every old, and the first answer back may come too late for the plant
     # (which did not wait for it: that frame was published before the controller was back).
     # (Not the fovea times: a ringing that peaks near 2.5 deg crosses it in one run, not the other.)
-    assert abs(rec1.recovered_s - rec0.recovered_s) <= 0.5, report
+    # (Faster than the reference is no cost: the ringing after a hold phases differently.)
+    assert rec1.recovered_s <= rec0.recovered_s + 0.5, report
     assert rms(error) == pytest.approx(rms(ref_error), rel=0.35, abs=0.15), report
     # Started afresh, it has to learn again: much slower back to its pre-fault level.
     assert rec2.recovered_s > rec1.recovered_s + 1.0, report

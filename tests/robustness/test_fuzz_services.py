@@ -10,6 +10,7 @@ import argparse
 import itertools
 import math
 import queue
+import traceback
 import random
 
 import numpy as np
@@ -31,6 +32,11 @@ from fuzz_harness import Running, fuzz, interleave
 pytestmark = pytest.mark.timeout(300)
 
 HEAD = "fuzz"
+
+# A random.Random drawn whole, up front: hypothesis's own st.randoms() draws lazily, and a
+# draw that overruns the example's data in the middle of a service interaction aborts the
+# example there (a frame left unanswered stalls every later example of a stateful service).
+SEEDED = st.integers(0, 2**32 - 1).map(random.Random)
 
 
 def counts(reply, key: str) -> tuple[int, int]:
@@ -118,7 +124,7 @@ def test_vision_drops_every_bad_frame_and_answers_every_good_one(scene_images):
     @fuzz(25)
     @given(eye=st.sampled_from(EYES), bad=st.lists(bad_payload(small_frame()), max_size=6),
            refuse=st.lists(st.sampled_from(REFUSED_FRAMES), max_size=2),
-           kinds=st.lists(st.sampled_from(GOOD_FRAMES), min_size=1, max_size=2), rng=st.randoms(use_true_random=False))
+           kinds=st.lists(st.sampled_from(GOOD_FRAMES), min_size=1, max_size=2), rng=SEEDED)
     def example(eye, bad, refuse, kinds, rng):
         runs.append(1)
         key = svc.key(keys.camera(eye))
@@ -176,9 +182,19 @@ def test_plant_in_lockstep_refuses_bad_commands_and_no_command_moves_a_joint_out
            bad=st.lists(st.tuples(st.sampled_from(JOINTS), bad_payload(command())), max_size=8),
            refuse=st.lists(st.tuples(st.sampled_from(JOINTS), st.sampled_from(["future", "past", "other_joint"])),
                            max_size=3),
-           rng=st.randoms(use_true_random=False))
+           rng=SEEDED)
     def example(kinds, values, bad, refuse, rng):
         runs.append(1)
+        try:
+            check(kinds, values, bad, refuse, rng)
+        except BaseException:
+            # The plant keeps its state across examples: an example that fails before it
+            # answers its frame stalls every later one (hypothesis replays the failing
+            # example last), so the first failure is printed here, where it happened.
+            print(f"example {len(runs)} failed:\n{traceback.format_exc()}")
+            raise
+
+    def check(kinds, values, bad, refuse, rng):
         state = states.get(timeout=120)
         k = state.frame
         before = svc.config()
@@ -254,7 +270,7 @@ def test_fel_drops_bad_inputs_and_answers_every_frame_with_a_valid_command(tmp_p
     @given(data=st.data(), bad=st.lists(st.tuples(st.sampled_from(sorted(inputs)), st.data()), max_size=8),
            mislabelled=st.lists(st.sampled_from([keys.target("left"), keys.prototype("pan")]), max_size=2),
            play=st.none() | st.lists(extreme(MAX_ANGLE), min_size=1, max_size=5),
-           rng=st.randoms(use_true_random=False))
+           rng=SEEDED)
     def example(data, bad, mislabelled, play, rng):
         runs.append(1)
         k = next(frames)
@@ -309,7 +325,7 @@ def test_memory_drops_bad_inputs_and_categorises_every_gesture_of_extreme_but_va
            flows=st.tuples(extreme(MAX_FLOW), extreme(MAX_FLOW)),
            bad=st.lists(st.tuples(st.sampled_from(sorted(inputs)), st.data()), max_size=10),
            mislabelled=st.lists(st.sampled_from(sorted(inputs)), max_size=2),
-           rng=st.randoms(use_true_random=False))
+           rng=SEEDED)
     def example(seen, kinds, values, flows, bad, mislabelled, rng):
         runs.append(1)
         before = svc.config()
@@ -368,7 +384,7 @@ def test_oracle_drops_bad_inputs_and_every_command_it_sends_is_within_the_joint_
     @fuzz(30)
     @given(pixels=st.tuples(pixel, pixel), q=angles, no_joints=st.booleans(),
            bad=st.lists(st.tuples(st.sampled_from(sorted(inputs)), st.data()), max_size=6),
-           rng=st.randoms(use_true_random=False))
+           rng=SEEDED)
     def example(pixels, q, no_joints, bad, rng):
         runs.append(1)
         k = next(frames)
@@ -421,7 +437,7 @@ def test_recorder_drops_only_what_no_schema_reads_and_records_the_rest_byte_for_
     @given(bad=st.lists(st.tuples(st.sampled_from(on_keys), st.sampled_from(range(len(examples))), st.data()),
                         max_size=8),
            good=st.lists(st.tuples(st.sampled_from(on_keys), st.sampled_from(range(len(examples)))), max_size=4),
-           rng=st.randoms(use_true_random=False))
+           rng=SEEDED)
     def example(bad, good, rng):
         runs.append(1)
         before = svc.config()
@@ -485,7 +501,7 @@ def test_view_drops_bad_inputs_on_every_key_and_takes_every_valid_one():
 
     @fuzz(30)
     @given(bad=st.lists(st.tuples(st.sampled_from(sorted(inputs)), st.data()), max_size=10),
-           goods=st.lists(st.sampled_from(sorted(inputs)), min_size=1, max_size=4), rng=st.randoms(use_true_random=False))
+           goods=st.lists(st.sampled_from(sorted(inputs)), min_size=1, max_size=4), rng=SEEDED)
     def example(bad, goods, rng):
         runs.append(1)
         before = dict(svc.node.stats.dropped)
