@@ -2,7 +2,8 @@
 
 It routes publications, queries and liveliness between every client of a deployment,
 listens on loopback unless told otherwise, and declares the liveliness token
-``escher/<head>/alive/router`` once it listens, so a launcher can wait for it.
+``escher/<head>/alive/router`` once it listens (one per ``--head`` it serves), so a
+launcher can wait for it and a lockstep plant can tell when it is gone.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="another router to connect to, repeatable")
     parser.add_argument("--zenoh-config", metavar="FILE",
                         help="Zenoh JSON5 config file (TLS, authentication, access control)")
-    parser.add_argument("--head", default=os.environ.get("ESCHER_HEAD", "head"),
-                        help="head whose alive/router token to declare (env ESCHER_HEAD)")
+    parser.add_argument("--head", action="append", metavar="HEAD",
+                        help="head whose alive/router token to declare, repeatable: one for "
+                        "each head this router serves (default env ESCHER_HEAD, or 'head')")
     parser.add_argument("--log-level", default=os.environ.get("ESCHER_LOG_LEVEL", "INFO"),
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
@@ -44,7 +46,9 @@ def main(argv: list[str]) -> int:
     env = dict(os.environ)
     env.pop("ESCHER_CONNECT", None)  # the services' endpoint is not the router's upstream
     try:
-        keys.check_name(args.head, "head")
+        heads = list(dict.fromkeys(args.head or [os.environ.get("ESCHER_HEAD", "head")]))
+        for head in heads:
+            keys.check_name(head, "head")
         settings = ZenohSettings.from_env(
             env, mode="router", listen=args.listen, connect=args.connect or [],
             config_file=args.zenoh_config,
@@ -56,13 +60,17 @@ def main(argv: list[str]) -> int:
     stop = threading.Event()
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stop.set())
-    token = session.liveliness().declare_token(f"{keys.head_prefix(args.head)}/{keys.alive('router')}")
+    # Each head's plant watches its own escher/<head>/alive/router (the lockstep clock
+    # holds while it is gone), so a router shared by several heads declares one for each.
+    tokens = [session.liveliness().declare_token(f"{keys.head_prefix(head)}/{keys.alive('router')}")
+              for head in heads]
     log.info("routing on %s", ", ".join(settings.listen or [DEFAULT_ENDPOINT]))
     try:
         while not stop.wait(0.2):
             pass
     finally:
-        token.undeclare()
+        for token in tokens:
+            token.undeclare()
         session.close()
     log.info("stopped")
     return 0
