@@ -302,6 +302,10 @@ def main(argv: list[str] | None = None) -> int:
         from escher import service
 
         return _guarded("run", lambda: service.main(argv[1], argv[2:]))
+    if argv and argv[0] == "up":  # options and service names in any order, as in compose
+        from escher.launch.cli import run_up
+
+        return run_up(argv[1:])
     if argv and argv[0] == "router":
         from escher.services.router.main import main as router_main
 

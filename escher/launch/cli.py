@@ -155,11 +155,11 @@ def _project_arg(parser: argparse.ArgumentParser) -> None:
                         "services with x-escher.host NAME run here")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Add ``up``, ``down``, ``ps`` and ``logs`` to an argparse sub-command set."""
-    up = subparsers.add_parser("up", help="start a stack (compose file) of services",
-                               description="Start the services of a Compose-format stack file "
-                               "as child processes, in dependency order.")
+UP_DESCRIPTION = ("Start the services of a Compose-format stack file as child processes, in "
+                  "dependency order.")
+
+
+def _add_up_arguments(up: argparse.ArgumentParser) -> None:
     up.add_argument("file", metavar="FILE", help="stack file (Compose format)")
     up.add_argument("services", metavar="SERVICE", nargs="*",
                     help="start only these (and what they depend on)")
@@ -181,6 +181,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                     help="the stack's router, for example tcp/192.168.1.10:7447 (sets "
                     "ESCHER_ROUTER, which multi-host stack files read)")
     up.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)
+
+
+def run_up(argv: list[str]) -> int:
+    """``escher up ARGS``, with options and service names in any order, as in compose
+    (``up FILE -d plant``): argparse alone takes positionals only before the options."""
+    parser = argparse.ArgumentParser(prog="escher up", description=UP_DESCRIPTION)
+    _add_up_arguments(parser)
+    return int(_guard(cmd_up)(parser.parse_intermixed_args(argv)))
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``up``, ``down``, ``ps`` and ``logs`` to an argparse sub-command set."""
+    up = subparsers.add_parser("up", help="start a stack (compose file) of services",
+                               description=UP_DESCRIPTION)
+    _add_up_arguments(up)
     up.set_defaults(func=_guard(cmd_up))
 
     dn = subparsers.add_parser("down", help="stop a stack started by `escher up`")
@@ -210,6 +225,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (``python -m escher.launch``), used by ``up -d`` to re-exec."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "up":
+        return run_up(argv[1:])
     parser = argparse.ArgumentParser(prog="escher")
     register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
