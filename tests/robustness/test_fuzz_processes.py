@@ -41,7 +41,11 @@ class Service:
                                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         self.bus: ZenohBus = router.client()
         self.token = f"escher/{router.head}/alive/{name}"
-        assert wait_for_token(self.bus, self.token, timeout=60), f"{name} did not come up:\n{self.output()}"
+        try:
+            assert wait_for_token(self.bus, self.token, timeout=60), f"{name} did not come up:\n{self.output()}"
+        except BaseException:
+            self._kill()
+            raise
 
     def key(self, relative: str) -> str:
         return f"escher/{self.router.head}/{relative}"
@@ -84,16 +88,20 @@ class Service:
         assert wait_for_token(self.bus, self.token, timeout=60), f"{self.name}'s liveliness token is gone"
 
     def stop(self) -> int:
-        """SIGTERM; the exit code (the service must stop by itself)."""
-        self.check_alive()
-        self.proc.send_signal(signal.SIGTERM)
+        """SIGTERM; the exit code (the service must stop by itself). Whatever fails on
+        the way, no process is left behind."""
         try:
+            self.check_alive()
+            self.proc.send_signal(signal.SIGTERM)
             return self.proc.wait(60)
         finally:
-            if self.proc.poll() is None:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
-            self.bus.close()
+            self._kill()
+
+    def _kill(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
+        self.bus.close()
 
 
 class Collect:
