@@ -40,3 +40,16 @@ def test_a_bad_head_name_is_one_line_and_exit_2() -> None:
     assert done.returncode == 2
     lines = [line for line in done.stderr.splitlines() if not line.startswith("pybullet")]
     assert len(lines) == 1 and "bad/name" in lines[0], done.stderr
+
+
+def test_the_default_router_listens_on_loopback_only() -> None:
+    import json
+    from pathlib import Path
+
+    from escher.launch.stack import load_stack
+
+    conf = ZenohSettings(mode="router").to_zenoh()
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+    head = load_stack(Path(__file__).resolve().parents[2] / "deploy" / "head.yaml", environ={})
+    command = head.services["router"].command
+    assert command[command.index("--listen") + 1] == "tcp/127.0.0.1:7447"
