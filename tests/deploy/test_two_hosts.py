@@ -7,7 +7,6 @@ crosses the link. Each host is started with its own `escher up --host NAME --rou
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -20,6 +19,7 @@ from escher_support import escher_command, free_port, poll_until
 from netns import Host, Link, two_hosts
 
 from escher import security
+from escher.launch.state import StatePaths
 from escher.services.experiment import score
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -104,16 +104,14 @@ def test_closed_loop_learns_across_the_link_as_on_one_host(tmp_path: Path) -> No
 
 def _wait_state(state_dir: Path, project: str, ready, timeout: float = 120.0) -> dict:
     """Poll the launcher's state file (written on every change) until ``ready(services)``."""
-    path = state_dir / project / "state.json"
+    paths = StatePaths(state_dir / project)
 
     def services() -> dict | None:
-        try:
-            found = json.loads(path.read_text())["services"]
-        except (OSError, ValueError, KeyError):
-            return None
-        return found if ready(found) else None
+        state = paths.read()
+        found = {n: r.model_dump() for n, r in state.services.items()} if state else {}
+        return found if found and ready(found) else None
 
-    return poll_until(services, timeout, f"{project}: {path}")
+    return poll_until(services, timeout, f"{project}: {paths.state_file}")
 
 
 def test_head_holds_while_the_link_is_down_and_resumes(tmp_path: Path) -> None:

@@ -49,6 +49,8 @@ from escher_support import free_port
 
 from escher.bus import ZenohBus
 from escher.zconf import ZenohSettings
+from escher.launch.state import StatePaths
+from escher.node import query_config
 
 CONTROLLERS = {joint: service_name(joint) for joint in JOINTS}  # joint -> stack service name
 
@@ -142,8 +144,13 @@ class HeadStack:
     def state(self) -> dict[str, dict]:
         """The launcher's state file, read directly (what ``ps`` shows, without starting a
         Python process per look: this is polled)."""
-        path = self.root / "state" / f"escher-{self.head}" / "state.json"
-        return json.loads(path.read_text())["services"]
+        state = StatePaths(self.root / "state" / f"escher-{self.head}").read()
+        assert state is not None, "no launcher has run"
+        return {name: row.model_dump() for name, row in state.services.items()}
+
+    def controller_params(self) -> dict[str, dict]:
+        """Each joint controller's config parameters (updates, restored_updates, ...)."""
+        return {j: query_config(self.bus, self.head, f"fel-{j}").params for j in JOINTS}
 
     def log(self, service: str) -> str:
         path = self.root / "state" / f"escher-{self.head}" / "logs" / f"{service}.log"

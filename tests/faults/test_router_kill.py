@@ -25,14 +25,14 @@ def test_a_killed_router_is_restarted_and_the_head_resumes(stack: HeadStack):
     probe = Probe(stack.bus, stack.head)
     try:
         probe.wait_frame(int(LEARN_S * 30))
-        before = {j: query_config(stack.bus, stack.head, f"fel-{j}").params for j in JOINTS}
+        before = stack.controller_params()
         stack.kill("router")
         killed_at = probe.frame
         stack.restarted("router", 1)
         probe.wait_frame(killed_at + 90, timeout=120)  # the test's own client reconnected too
         for name in stack.state():
             stack.restarted(name, 1 if name == "router" else 0)  # every token is back
-        after = {j: query_config(stack.bus, stack.head, f"fel-{j}").params for j in JOINTS}
+        after = stack.controller_params()
         plant = query_config(stack.bus, stack.head, "plant").params
         ps = stack.ps()
     finally:
@@ -69,7 +69,7 @@ def test_in_realtime_a_router_outage_costs_its_frames_and_the_head_resumes(stack
     probe = Probe(stack.bus, stack.head)
     try:
         probe.wait_frame(int(LEARN_S * 30))
-        before = {j: query_config(stack.bus, stack.head, f"fel-{j}").params for j in JOINTS}
+        before = stack.controller_params()
         stack.kill("router")
         killed_at = probe.frame
         stack.restarted("router", 1)
@@ -77,7 +77,7 @@ def test_in_realtime_a_router_outage_costs_its_frames_and_the_head_resumes(stack
         for name in stack.state():
             stack.restarted(name, 1 if name == "router" else 0)
         probe.wait_frame(probe.frame + 60)
-        after = {j: query_config(stack.bus, stack.head, f"fel-{j}").params for j in JOINTS}
+        after = stack.controller_params()
         plant = query_config(stack.bus, stack.head, "plant").params
     finally:
         probe.close()

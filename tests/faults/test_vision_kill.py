@@ -28,13 +28,13 @@ def test_a_killed_vision_is_restarted_and_the_loop_resumes(stack: HeadStack):
     probe = Probe(stack.bus, stack.head)
     try:
         probe.wait_frame(int(LEARN_S * 30))
-        before = {j: query_config(stack.bus, stack.head, f"fel-{j}").params["updates"] for j in JOINTS}
+        before = {j: p["updates"] for j, p in stack.controller_params().items()}
         seen = len(probe.observations["left"])
         stack.kill("vision")
         stack.restarted("vision", 1)
         probe.wait(lambda p: len(p.observations["left"]) > seen + 30, 120, "observations to resume")
         probe.wait_frame(probe.observations["left"][-1] + int(AFTER_S * 30))
-        after = {j: query_config(stack.bus, stack.head, f"fel-{j}").params["updates"] for j in JOINTS}
+        after = {j: p["updates"] for j, p in stack.controller_params().items()}
         plant = query_config(stack.bus, stack.head, "plant").params
         ps = stack.ps()
     finally:
