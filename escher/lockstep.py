@@ -8,8 +8,12 @@ live participant has sent a command for frame k, or a wall-clock timeout passes
 captures ahead of its answers, see :mod:`escher.services.plant.core`). A participant that
 dies withdraws its token (at once on SIGKILL, when its link closes), so the plant stops
 waiting for it instead of timing out on every frame. A participant that joins (or comes
-back after a restart) is waited for from the next frame the plant opens: it cannot
-answer frames published before it subscribed.
+back after a restart) is waited for from the next frame the plant opens (it cannot
+answer frames published before it subscribed), or from the first still-open frame it
+answers, if that is earlier: once a restarted controller's commands count, every one
+after them counts too, instead of racing the plant's clock frame by frame until the
+frame its token named (its answers to open frames it is not waited for are applied
+when they come in time and refused as stale when not).
 
 The lockstep clock also stops while the router is away: once the router's token
 ``alive/router`` has been seen, its disappearance means nobody can hear the plant, so
@@ -53,6 +57,7 @@ class Barrier:
     router_seen: bool = False
     router_up: bool = False
     router_outages: int = 0
+    lost: set[str] = field(default_factory=set)  # joints whose every participant went away
     _next: int = 0  # the next frame to be opened
     _router_lost: bool = False  # the router's token went away since the last check
     # who was there when the last frame was opened (the router up): who must come back
@@ -66,11 +71,15 @@ class Barrier:
         joint, service = key.split("/")[-2:]
         services = self.participants.setdefault(joint, {})
         if alive:
-            services.setdefault(service, self._next)
+            # Its answers may have come before its token: from the first of those on.
+            answered = [f for f, got in self.answered.items() if joint in got]
+            services.setdefault(service, min(answered, default=self._next))
+            self.lost.discard(joint)
         else:
             services.pop(service, None)
         if not services:
             del self.participants[joint]
+            self.lost.add(joint)
 
     def _on_alive(self, key: str, alive: bool) -> None:
         service = key.rsplit("/", 1)[-1]
@@ -103,6 +112,12 @@ class Barrier:
         if frame not in self.answered:
             return False
         self.answered[frame].add(joint)
+        # A participant that joined after this frame was opened answers it in time: wait
+        # for it from here on (it has this frame's inputs, so it has the next ones').
+        services = self.participants.get(joint, {})
+        for service, first in services.items():
+            if first > frame:
+                services[service] = frame
         return True
 
     def complete(self, through: int) -> bool:

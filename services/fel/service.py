@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", metavar="FILE",
                         help="weights file (default .escher/checkpoints/<head>/fel-<joint>.npz; 'none' disables)")
-    parser.add_argument("--checkpoint-every", type=float, default=5.0, help="wall seconds between checkpoints")
+    parser.add_argument("--checkpoint-every", type=float, default=1.0,
+                        help="wall seconds between checkpoints (a save takes about 1 ms)")
 
 
 def _schedule(text: str) -> list[tuple[int, str]]:

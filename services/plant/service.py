@@ -3,8 +3,9 @@
 Publishes, per frame: ``clock``, ``plant/joints``, ``plant/truth`` (scoring only),
 ``plant/camera/left`` and ``plant/camera/right``; takes ``joint/*/command``. In
 lockstep it waits for every live participant (:mod:`escher.lockstep`) to answer each
-frame (or ``--answer-timeout``, a counted miss), and holds its clock while the router
-is away (see :mod:`escher.lockstep`); in realtime it keeps the wall clock (a head does
+frame (or ``--answer-timeout``, a counted miss), holds its clock while the router is
+away (see :mod:`escher.lockstep`), and runs no faster than realtime while a joint's
+every controller is gone (a restart costs its wall time, as on a real head); in realtime it keeps the wall clock (a head does
 not stop for its network: the watchdog holds joints whose commands stopped) and counts
 late frames. ``--frames``/``--duration`` bound a run (exit 0 at the end).
 """
@@ -111,6 +112,7 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
     pubs = _Publishers(node, realtime=core.settings.clock == "realtime")
     barrier = Barrier(node)
     late = [0]
+    paced = [0]  # lockstep frames paced at realtime, a joint's controller being gone
 
     def on_command(cmd: JointCommand) -> None:
         if core.settings.clock == "lockstep":
@@ -127,7 +129,7 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
         return core.settings.clock, {
             "frame": core.frame, "fps": core.settings.frame_rate_hz, "delay_s": core.settings.delay_s,
             "misses": barrier.misses, "late": late[0], "applied": core.applied, "stale": core.stale,
-            "refused": len(core.refused), "router_outages": barrier.router_outages,
+            "refused": len(core.refused), "router_outages": barrier.router_outages, "paced": paced[0],
         }
 
     def set_config(mode, params):
@@ -145,16 +147,17 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
                   core.settings.frame_rate_hz, core.settings.delay_s * 1e3,
                   core.driver.scenario.name, core.driver.scenario.seed)
     if core.settings.clock == "lockstep":
-        _lockstep(node, core, pubs, barrier, last, args.startup_timeout)
+        _lockstep(node, core, pubs, barrier, last, args.startup_timeout, paced)
     else:
         _realtime(node, core, pubs, last, late)
-    node.log.info("stopped at frame %d: %d misses, %d late, %d stale, %d refused commands",
-                  core.frame, barrier.misses, late[0], core.stale, len(core.refused))
+    node.log.info("stopped at frame %d: %d misses, %d late, %d stale, %d refused commands, %d frames paced",
+                  core.frame, barrier.misses, late[0], core.stale, len(core.refused), paced[0])
     return 0
 
 
 def _lockstep(node: Node, core: PlantCore, pubs: _Publishers, barrier: Barrier, last: int | None,
-              rejoin_timeout: float) -> None:
+              rejoin_timeout: float, paced: list[int]) -> None:
+    since: tuple[float, int] | None = None  # (wall, frame) when pacing began
     while not node.stopping and (last is None or core.frame < last):
         k = core.frame
         barrier.wait(core.needed_before(k), core.settings.answer_timeout_s)
@@ -162,6 +165,19 @@ def _lockstep(node: Node, core: PlantCore, pubs: _Publishers, barrier: Barrier, 
         barrier.hold_while_router_away(rejoin_timeout)
         if node.stopping:
             break
+        if barrier.lost:
+            # A joint's controller is gone (killed, being restarted): no faster than
+            # realtime until it is back, so its absence lasts as long in simulated time as
+            # on the wall, as it would on a real head, not as long as the plant can race.
+            if since is None:
+                since = (time.monotonic(), k)
+                node.log.warning("no controller for %s: pacing the lockstep clock at realtime from frame %d",
+                                 sorted(barrier.lost), k)
+            node.spin(timeout=max(0.0, since[0] + (k - since[1]) * core.period - time.monotonic()))
+            paced[0] += 1
+        elif since is not None:
+            node.log.info("every joint has its controller again at frame %d: lockstep at full speed", k)
+            since = None
         barrier.open(k)
         pubs.publish(core.capture(time.time()), core)
     # Let the last frames be answered, so that every published frame has its commands.

@@ -7,31 +7,38 @@ the launcher restarts the controller, and the recording shows how tracking comes
 
 Lockstep keeps the measurement honest on a loaded machine: the barrier drops the dead
 participant (its token goes with its link), so the plant runs on in simulated time with
-the joint held, and every figure here is simulated time. The restart takes a few wall
-seconds, in which the plant simulates a few seconds and the target gets away from the
-held eyes; the light moves slowly, as by hand, so that the offset stays within what the
-controller learned on (it learns pursuit, not saccades).
+the joint held, and every figure here is simulated time. While tilt has no controller
+the plant runs no faster than realtime, so the hold lasts about the restart's wall time
+(a second or so), as it would on a real head, and the target gets away from the held
+eyes meanwhile; the light moves slowly, as by hand, so that the offset stays within what
+the controller learned on (it learns pursuit, not saccades).
 
 What the controller does after the hold is its own dynamics, fault or not, so the
 reference is the same head without the fault: lockstep is deterministic for a seed, and
-a second run holds tilt over exactly the same frames with the controller alive
-(``--schedule held@F,adaptive@B``). Restored from its checkpoint, the restarted
-controller tracks as that one does.
+a second run holds tilt with the controller alive from the frame it died to the frame
+whose command was the first applied after the restart (``--schedule held@F,adaptive@B``).
+Restored from its checkpoint, the restarted controller tracks as that one does.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from escher.services.plant.core import PlantSettings
 from escher.services.plant.stimuli import SmoothLight
 from fault_support import HeadStack, Probe, head_run, load_series, outages, recovery
 
 from escher.node import query_config
 
-LEARN_S = 12.0  # simulated seconds of learning before the first fault
+# Simulated seconds of learning before the first fault: then the light moves at about
+# 4 deg/s (seed 1), so the hold costs tracking (at 12 s it is nearly still).
+LEARN_S = 17.0
 AFTER_S = 10.0  # simulated seconds watched after each controller is back
 LIGHT = SmoothLight(amplitude_deg=10.0, freq_hz=(0.05, 0.15))
 WATCHDOG_FRAMES = 7  # 200 ms at 30 Hz, plus the frame in flight
+CHECKPOINT_EVERY = 0.1  # wall seconds: what a SIGKILL may lose of its learning
 
 
 def _tilt_error(series) -> np.ndarray:
@@ -42,6 +49,7 @@ def _tilt_error(series) -> np.ndarray:
 @pytest.mark.timeout(420)
 def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(stack: HeadStack, tmp_path):
     stack.run = head_run(light=LIGHT)
+    stack.checkpoint_every = CHECKPOINT_EVERY
     stack.up()
     probe = Probe(stack.bus, stack.head)
     restored = []
@@ -70,7 +78,12 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
     gaps = outages(series.commanded["tilt"])
     assert len(gaps) == 2, f"two outages of tilt's commands, found {gaps}"
     error = _tilt_error(series)
-    reference = _without_the_fault(tmp_path / "no-fault", *gaps[0])
+    # The first command back that the plant applied (a restarted controller's first
+    # answers may come too late for frames the plant did not wait for: refused as stale;
+    # from its first one in time on it is waited for, see escher.lockstep).
+    applied = [_first_applied(series.held["tilt"], fault) for fault, _ in gaps]
+    assert all(b <= a <= b + 5 for (_, b), a in zip(gaps, applied, strict=True)), (gaps, applied)
+    reference = _without_the_fault(tmp_path / "no-fault", gaps[0][0], applied[0])
     ends = [gaps[1][0], series.frames]
     for (fault, back), end in zip(gaps, ends, strict=True):
         # (a) The watchdog holds the joint while its controller is down: held, not moving.
@@ -94,40 +107,60 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
     dominance = series.dominance["tilt"]
     assert dominance[b1] > 0.3 and dominance[f1 - 1] > 0.3
     assert dominance[b2] < 0.1 and dominance[f2 - 1] > 0.3
-    # (d) Tracking comes back: measured in simulated time from the first command back.
-    rec1, rec2 = (recovery(error, f, b, end) for (f, b), end in zip(gaps, ends, strict=True))
+    # (d) Tracking comes back: measured in simulated time from the first command applied.
+    (a1, a2) = applied
+    rec1, rec2 = (recovery(error, f, a, end) for (f, _), a, end in zip(gaps, applied, ends, strict=True))
     ref_error = _tilt_error(reference)
-    rec0 = recovery(ref_error, f1, b1, min(f2, reference.frames))
+    rec0 = recovery(ref_error, f1, a1, min(f2, reference.frames))
     assert np.array_equal(ref_error[:f1], error[:f1]), "lockstep: the same run up to the fault"
-    rms = lambda e: float(np.sqrt(np.nanmean(e[b1:b1 + 150] ** 2)))
+    after = slice(a1, a1 + 150)  # the 5 s after the controller is back
+    rms = lambda e: float(np.sqrt(np.nanmean(e[after] ** 2)))
+    apart = float(np.nanmax(np.abs(error[after] - ref_error[after])))
     report = "; ".join(
-        f"{what}: held over frames {f}..{b} ({(b - f) / 30:.1f} s), peak {r.peak:.1f} deg; back in the "
+        f"{what}: held over frames {f}..{a} ({(a - f) / 30:.1f} s), peak {r.peak:.1f} deg; back in the "
         f"fovea after {r.reacquired_s:.2f} s, at the pre-fault level ({r.level:.2f} deg) after "
-        f"{r.recovered_s:.2f} s" for what, (f, b), r in
-        (("killed, with checkpoint", gaps[0], rec1), ("no fault, same hold", gaps[0], rec0),
-         ("killed, without checkpoint", gaps[1], rec2))) + (
-        f"; RMS error over the 5 s after: {rms(error):.2f} deg killed, {rms(ref_error):.2f} deg no fault; "
-        f"lockstep misses {plant['misses']}")
+        f"{r.recovered_s:.2f} s" for what, f, a, r in
+        (("killed, with checkpoint", f1, a1, rec1), ("no fault, same hold", f1, a1, rec0),
+         ("killed, without checkpoint", f2, a2, rec2))) + (
+        f"; over the 5 s after: RMS error {rms(error):.2f} deg killed, {rms(ref_error):.2f} deg no fault, "
+        f"at most {apart:.2f} deg apart; lockstep misses {plant['misses']}, {plant['paced']} frames paced")
     print(report)
     assert rec1.peak > 2 * rec1.level and rec2.peak > 2 * rec2.level, "the holds cost tracking"
+    # While tilt had no controller the plant ran at realtime: the hold lasted, in simulated
+    # time, about the restart's wall time (backoff 0.2 s plus a Python start), not what
+    # the lockstep plant could simulate meanwhile.
+    assert plant["paced"] >= (a1 - f1) + (a2 - f2) - 10, report
+    # Restored, it is the controller it was: it tracks as the one that never died, frame by
+    # frame. What the fault itself costs is small: the joint coasts to its last command
+    # before the watchdog holds it (the living one holds at once), the checkpoint is up to
+    # CHECKPOINT_EVERY old, and its first answers, if they came too late for the plant and
+    # were refused as stale, are in its efference copy. (0.00-0.38 deg over 8 runs; the
+    # hold itself costs about 3 deg.)
+    assert apart <= 0.6, report
+    assert rms(error) == pytest.approx(rms(ref_error), rel=0.2, abs=0.1), report
+    # Back in the fovea at once. Back to the pre-fault level: as late as the controller
+    # that never died, whose catch-up after a hold overshoots and rings (about 1.3 Hz)
+    # for seconds; that is the learned loop's dynamics, not the fault's (the recovery
+    # times are reported, not compared: a ringing peak near the level may cross it in
+    # one run and not in the other, a ringing period apart).
     assert rec1.reacquired_s <= 2.0, report
-    # Restored, it is the controller it was: it recovers as the one that never died does.
-    # What the fault itself costs is small: the joint coasts to its last command before
-    # the watchdog holds it (the living one holds at once), the checkpoint is up to
-    # --checkpoint-every old, and the first answer back may come too late for the plant
-    # (which did not wait for it: that frame was published before the controller was back).
-    # (Not the fovea times: a ringing that peaks near 2.5 deg crosses it in one run, not the other.)
-    # (Faster than the reference is no cost: the ringing after a hold phases differently.)
-    assert rec1.recovered_s <= rec0.recovered_s + 0.5, report
-    assert rms(error) == pytest.approx(rms(ref_error), rel=0.35, abs=0.15), report
     # Started afresh, it has to learn again: much slower back to its pre-fault level.
     assert rec2.recovered_s > rec1.recovered_s + 1.0, report
+
+
+def _first_applied(held: np.ndarray, fault: int) -> int:
+    """The frame of the first command the plant applied after the hold from ``fault``: its
+    servo lets the joint go at the first capture after the command takes effect (the
+    plant's 50 ms delay: a command answering frame k is in before frame k + 2)."""
+    released = fault + WATCHDOG_FRAMES + int(np.argmin(held[fault + WATCHDOG_FRAMES:]))
+    assert held[released - 1] and not held[released], f"tilt never released after frame {fault}"
+    return math.ceil(released - PlantSettings().delay_s * 30 - 1e-9) - 1
 
 
 def _without_the_fault(root, fault: int, back: int):
     """The same head, tilt held over the same frames by its living controller."""
     root.mkdir()
-    same = HeadStack(root, run=head_run(light=LIGHT),
+    same = HeadStack(root, run=head_run(light=LIGHT), checkpoint_every=CHECKPOINT_EVERY,
                      controller_args={"tilt": f"--schedule held@{fault},adaptive@{back}"})
     try:
         same.up()

@@ -1,5 +1,6 @@
 """The lockstep barrier under faults, on the in-memory bus: a participant that comes back
-is waited for from the next frame only, and the clock holds while the router is away."""
+is waited for from the next frame, or from the first open frame it answers, and the
+clock holds while the router is away."""
 
 from __future__ import annotations
 
@@ -46,6 +47,34 @@ def test_a_participant_that_comes_back_is_waited_for_from_the_next_frame():
     barrier.answer("pan", 3)
     assert barrier.complete(3)
     pan.undeclare()
+
+
+def test_a_participant_that_comes_back_is_waited_for_from_its_first_answer_in_time():
+    net = MemoryBus()
+    peer = net.attach()
+    pan = peer.token("escher/h/lockstep/pan/fel-pan")
+    barrier = _barrier(net)
+    _drain(barrier)
+    for frame in range(4):
+        barrier.open(frame)
+    tilt = peer.token("escher/h/lockstep/tilt/fel-tilt")  # back with frames 0..3 open
+    _drain(barrier)
+    for frame in range(4):
+        barrier.answer("pan", frame)
+    assert barrier.complete(3), "frames 0..3 were published before tilt was back"
+    assert barrier.answer("tilt", 1), "its answer to frame 1 is in time"
+    assert barrier.complete(1) and not barrier.complete(2), "from frame 1 on, tilt is waited for"
+    assert barrier.required(0) == {"pan"} and barrier.required(2) == {"pan", "tilt"}
+    tilt.undeclare()
+    _drain(barrier)
+    # Its answers may also come in before its token does: waited for from the first of them.
+    barrier.answer("tilt", 2)
+    assert barrier.required(2) == {"pan"}, "no tilt participant: not waited for"
+    tilt = peer.token("escher/h/lockstep/tilt/fel-tilt")
+    _drain(barrier)
+    assert barrier.required(2) == {"pan", "tilt"} and barrier.complete(2) and not barrier.complete(3)
+    for handle in (pan, tilt):
+        handle.undeclare()
 
 
 def test_without_a_router_token_the_clock_never_holds():

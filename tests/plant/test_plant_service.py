@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import logging
 import math
 import subprocess
 import threading
@@ -15,7 +16,7 @@ from escher.bus import MemoryBus
 from escher.lockstep import declare_participant
 from escher.node import Node
 from escher.schemas import codec, keys
-from escher.schemas.messages import EYES, JOINTS, Frame, GroundTruth, JointCommand, JointState
+from escher.schemas.messages import EYES, JOINTS, Clock, Frame, GroundTruth, JointCommand, JointState
 from escher.services.plant import service as plant_service
 from escher.services.plant.core import PlantCore, PlantSettings
 from escher.services.plant.driver import SimDriver
@@ -148,6 +149,38 @@ def test_service_stops_waiting_for_a_participant_that_leaves():
     thread.start()
     thread.join(30)
     assert result["code"] == 0
+
+
+def test_a_joint_without_its_controller_is_paced_at_realtime_until_it_is_back(caplog):
+    """Lockstep races the wall clock, except while a joint's controller is gone: then it
+    runs no faster than realtime, so a restart costs the simulated time it would cost a
+    real head (a lower bound on wall time: a loaded machine only makes it longer)."""
+    net = MemoryBus()
+    peer = net.attach()
+    clocks: list = []
+    out: dict[str, object] = {}
+
+    def on_state(key: str, payload: bytes) -> None:
+        state = codec.decode(payload, JointState)
+        if "tilt" in out:
+            peer.put("escher/h/joint/tilt/command", codec.encode(JointCommand(
+                t=state.t, frame=state.frame, joint="tilt", kind="hold")))
+        if state.frame == 4:  # the controller dies after answering frame 3
+            out.pop("tilt").undeclare()
+        if state.frame == 24:  # and is back
+            out["tilt"] = peer.token("escher/h/lockstep/tilt/fel-tilt")
+
+    out["tilt"] = peer.token("escher/h/lockstep/tilt/fel-tilt")
+    peer.subscribe("escher/h/plant/joints", on_state)
+    peer.subscribe("escher/h/clock", lambda k, p: clocks.append(codec.decode(p, Clock)))
+    with caplog.at_level(logging.INFO, logger="escher.plant"):
+        code = plant_service.run(Node("plant", "h", net.attach()),
+                                 plant_args(frames=40, participants=1, stimulus="fixed_light"))
+    assert code == 0
+    wall = {c.frame: c.wall for c in clocks}
+    # Frames 5..24 are captured without tilt's controller: at least a period apart.
+    assert wall[24] - wall[5] >= 19 / 30 * 0.98, wall[24] - wall[5]
+    assert "stopped at frame 40: 0 misses, 0 late, 0 stale, 0 refused commands, 20 frames paced" in caplog.text
 
 
 def test_oracle_keeps_the_light_in_the_fovea_through_real_processes(router):
