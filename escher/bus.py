@@ -248,7 +248,7 @@ class MemoryBus:
         out: list[tuple[str, bytes]] = []
         for key, callback in self._snapshot("queryables"):
             if keyexpr_matches(selector, key) or keyexpr_matches(key, selector):
-                query = _MemoryQuery(key, payload)
+                query = _MemoryQuery(selector, payload)  # as Zenoh: the query's own key expression
                 callback(query)
                 if query.done.wait(timeout):
                     out.extend(query.replies)

@@ -90,6 +90,12 @@ class _Delivery:
 
 
 @dataclass
+class _ConfigQuery:
+    query: PendingQuery
+    sets: bool  # came in on the config/set key
+
+
+@dataclass
 class _Latest:
     """A subscription that keeps only its newest message (sensor streams in realtime)."""
 
@@ -196,25 +202,33 @@ class Node:
 
     # ------------------------------------------------------------------ config
     def serve_config(self, get: ConfigGetter, set_: ConfigSetter) -> None:
-        """Answer ``<head>/<service>/config`` queries with ``get()``; ``set`` requests call
-        ``set_(mode, params)``, which raises ValueError to refuse (nothing changes then)."""
+        """Answer ``<head>/<service>/config`` queries with ``get()``, and ``set`` requests on
+        ``<head>/<service>/config/set`` by calling ``set_(mode, params)``, which raises
+        ValueError to refuse (nothing changes then). Sets have a key of their own so that
+        a secure router can refuse them to every identity but the operator's."""
         self._config = (get, set_)
-        self._handles.append(self.bus.serve(self.key(keys.config(self.service)), self._inbox.put))
+        for sets in (False, True):
+            key = self.key(keys.config_set(self.service) if sets else keys.config(self.service))
+            self._handles.append(self.bus.serve(key, lambda q, sets=sets: self._inbox.put(_ConfigQuery(q, sets))))
 
-    def _answer(self, query: PendingQuery) -> None:
+    def _answer(self, query: PendingQuery, sets: bool) -> None:
+        key = self.key(keys.config_set(self.service) if sets else keys.config(self.service))
         try:
-            reply = self._config_reply(query)
-            query.reply(self.key(keys.config(self.service)), encode(reply))
+            # A wildcard query reaches both queryables: it is answered once, as a get.
+            if not sets or query.key == key:
+                query.reply(key, encode(self._config_reply(query, sets)))
         finally:
             query.drop()
 
-    def _config_reply(self, query: PendingQuery) -> ConfigReply:
+    def _config_reply(self, query: PendingQuery, sets: bool) -> ConfigReply:
         assert self._config is not None
         get, set_ = self._config
         error = None
         if query.payload:
             try:
                 request = decode(query.payload, ConfigRequest)
+                if request.op == "set" and not sets:
+                    raise ValueError(f"a set request goes to {self.key(keys.config_set(self.service))}")
                 if request.op == "set":
                     set_(request.mode, dict(request.params))
                     self.log.info("config set: mode=%s params=%s", request.mode, request.params)
@@ -274,8 +288,8 @@ class Node:
             self._deliver(item.handler, message, key)
         elif isinstance(item, _Delivery):
             self._deliver(item.handler, item.message, item.key)
-        else:
-            self._answer(item)
+        elif isinstance(item, _ConfigQuery):
+            self._answer(item.query, item.sets)
         return True
 
     def _deliver(self, handler: Callable[[Any], None], message: Any, key: str) -> None:
@@ -341,9 +355,12 @@ def query_config(
     root: str = keys.ROOT,
     timeout: float = 2.0,
 ) -> ConfigReply:
-    """Ask a service for its config (or set it); raise EscherError if nobody answers."""
-    key = f"{keys.head_prefix(head, root)}/{keys.config(service)}"
-    payload = encode(request or ConfigRequest())
+    """Ask a service for its config (or set it, on its ``config/set`` key); raise
+    EscherError if nobody answers (or, on a secure router, the ACL refused the set)."""
+    request = request or ConfigRequest()
+    which = keys.config_set if request.op == "set" else keys.config
+    key = f"{keys.head_prefix(head, root)}/{which(service)}"
+    payload = encode(request)
     for _, data in bus.query(key, payload, timeout=timeout):
         return decode(data, ConfigReply)
     raise EscherError(f"no service answered on {key} within {timeout} s")

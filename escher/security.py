@@ -20,7 +20,9 @@ CA is then trusted).
 The access-control policy (:func:`acl`) is default-allow with explicit denials, which
 in Zenoh beat any allow: on the commands key of joint *j*, only the identities
 ``fel-j`` and ``oracle-j`` may put; on the plant's keys (``plant/**``: cameras, joints,
-truth) and the clock, only ``plant`` may put. A client that is not in the dictionary
+truth) and the clock, only ``plant`` may put; on any service's ``config/set`` key
+(changes of mode and parameters), only ``operator`` may query (any identity may read a
+config, on ``config``). A client that is not in the dictionary
 cannot open a session at all, so every session is one of the identities named here.
 """
 
@@ -35,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from escher.errors import ConfigError
+from escher.schemas import keys
 from escher.schemas.messages import JOINTS
 
 CONTROLLERS = {joint: (f"fel-{joint}", f"oracle-{joint}") for joint in JOINTS}
@@ -51,18 +54,20 @@ def acl(identities: tuple[str, ...] = IDENTITIES) -> dict[str, object]:
     subjects: list[dict[str, object]] = []
     policies: list[dict[str, object]] = []
 
-    def deny_put(rule_id: str, key_exprs: list[str], allowed: set[str]) -> None:
+    def deny(rule_id: str, messages: list[str], key_exprs: list[str], allowed: set[str]) -> None:
         others = sorted(set(identities) - allowed)
         if not others:
             return
-        rules.append({"id": rule_id, "messages": ["put", "delete"], "flows": ["ingress"],
+        rules.append({"id": rule_id, "messages": messages, "flows": ["ingress"],
                       "permission": "deny", "key_exprs": key_exprs})
         subjects.append({"id": f"not-{rule_id}", "usernames": others})
         policies.append({"rules": [rule_id], "subjects": [f"not-{rule_id}"]})
 
     for joint, allowed in CONTROLLERS.items():
-        deny_put(f"command-{joint}", [f"escher/*/joint/{joint}/command"], set(allowed))
-    deny_put("plant-output", ["escher/*/plant/**", "escher/*/clock"], {"plant"})
+        deny(f"command-{joint}", ["put", "delete"], [f"escher/*/joint/{joint}/command"], set(allowed))
+    deny("plant-output", ["put", "delete"], ["escher/*/plant/**", "escher/*/clock"], {"plant"})
+    # Config changes (modes, parameters) have a key of their own: the operator's alone.
+    deny("config-set", ["query"], [f"escher/*/{keys.config_set('*')}"], {"operator"})
     return {"enabled": True, "default_permission": "allow", "rules": rules,
             "subjects": subjects, "policies": policies}
 

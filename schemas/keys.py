@@ -63,6 +63,11 @@ def config(service: str) -> str:
     return f"{service}/config"
 
 
+def config_set(service: str) -> str:
+    """Where config changes go: apart from gets, so access control can refuse them alone."""
+    return f"{service}/config/set"
+
+
 def alive(service: str) -> str:
     return f"alive/{service}"
 

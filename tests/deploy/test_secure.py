@@ -24,10 +24,10 @@ from escher_support import escher_command, free_port, wait_for_port, wait_for_to
 
 from escher import security
 from escher.bus import ZenohBus
-from escher.errors import ConfigError
+from escher.errors import ConfigError, EscherError
 from escher.node import query_config
 from escher.schemas.codec import decode, encode
-from escher.schemas.messages import ConfigRequest, JointCommand, JointState
+from escher.schemas.messages import ConfigReply, ConfigRequest, JointCommand, JointState
 from escher.zconf import ZenohSettings
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -262,6 +262,35 @@ def test_only_the_joints_controller_moves_it(material: security.Material,
             controller.close()
     finally:
         watcher.close()
+
+
+def test_only_the_operator_changes_a_config(material: security.Material,
+                                           secure_stack: dict[str, str]) -> None:
+    """Every identity may read a service's config; only ``operator`` reaches its
+    ``config/set`` key. Each session asks the same way (a get first, then a set), so an
+    unanswered set proves the router refused it."""
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    set_key = f"escher/{head}/plant/config/set"
+    change = ConfigRequest(op="set", params={"fps": 10.0})
+
+    def ask(identity: str) -> ConfigReply | None:
+        bus = _session(material, identity, endpoint)
+        try:
+            assert query_config(bus, head, "plant", timeout=20).ok, f"{identity} reads the config"
+            try:
+                return query_config(bus, head, "plant", change, timeout=3)
+            except EscherError:
+                return None
+        finally:
+            bus.close()
+
+    for intruder in ("vision", "fel-pan", "memory", "launcher"):
+        assert ask(intruder) is None, f"{intruder}'s config change was answered"
+    operator = ask("operator")
+    # It reached the plant, which refuses it (nothing of the plant's is settable), and the
+    # plant counted it: the first set request that ever reached it.
+    assert operator is not None and not operator.ok and "settable" in operator.error, operator
+    assert operator.dropped.get(set_key) == 1, operator.dropped
 
 
 def test_the_wire_carries_no_plaintext(material: security.Material,

@@ -10,7 +10,7 @@ from escher.bus import MemoryBus, keyexpr_matches
 from escher.errors import EscherError
 from escher.node import Node, query_config
 from escher.schemas import codec
-from escher.schemas.messages import ConfigRequest, JointCommand
+from escher.schemas.messages import ConfigReply, ConfigRequest, JointCommand
 
 
 def command(frame: int, value: float = 0.1) -> JointCommand:
@@ -113,6 +113,13 @@ def test_config_get_and_set_on_the_spin_thread():
         assert reply.ok and reply.mode == "adaptive" and core.gain == 2e-4
         reply = query_config(client, "h", "fel-pan", ConfigRequest(op="set", params={"gain": 5.0}))
         assert not reply.ok and "gain" in reply.error and core.gain == 2e-4
+        # Sets go to config/set (a key a secure router can refuse): on the get key, refused.
+        replies = client.query("escher/h/fel-pan/config", codec.encode(ConfigRequest(op="set", params={"gain": 3e-4})))
+        refused = codec.decode(replies[0][1], ConfigReply)
+        assert not refused.ok and "escher/h/fel-pan/config/set" in refused.error and core.gain == 2e-4
+        # A wildcard query reaches both queryables and is answered once, as a get.
+        replies = client.query("escher/h/fel-pan/**", codec.encode(ConfigRequest(op="set", params={"gain": 3e-4})))
+        assert [key for key, _ in replies] == ["escher/h/fel-pan/config"] and core.gain == 2e-4
         with pytest.raises(EscherError, match="no service answered"):
             query_config(client, "h", "nobody", timeout=0.2)
     finally:
