@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from . import loop, stages
+from . import hosts, loop, stages
 
 # name -> (quick settings, full settings)
 PLAN: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
@@ -37,6 +37,7 @@ PLAN: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "codec": ({"repeats": 10}, {"repeats": 30}),
     "memory": ({"repeats": 10}, {"repeats": 40}),
     "profile": ({"frames": 30}, {"frames": 200}),
+    "crossing_hosts": (None, {"frames": 450, "repeats": 3}),  # None: not run in --quick
 }
 NAMES = tuple(PLAN)
 
@@ -105,6 +106,7 @@ def _runners() -> dict[str, Callable[..., Any]]:
         "profile": lambda frames: stages.with_threads(1, lambda: stages.profile(frames)),
         "codec": stages.codec,
         "memory": stages.memory,
+        "crossing_hosts": hosts.crossing_hosts,
     }
 
 
@@ -125,6 +127,9 @@ def run(quick: bool = False, only: list[str] | None = None, log: Callable[[str],
         if only and name not in only:
             continue
         settings = PLAN[name][0 if quick else 1]
+        if settings is None:
+            doc["skipped"] = {**doc.get("skipped", {}), name: "not run in --quick"}
+            continue
         doc["settings"][name] = settings
         log(f"bench {name} {settings} ...")
         t0 = time.monotonic()
@@ -305,7 +310,13 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
         load_average_start=rh["load_average_start"] if rh else None,
         per_count={n: {h: {k: s[k] for k in ("frame_rate_hz", "late_share_pct", "answered_pct", "held")}
                        for h, s in run["heads"].items()} for n, run in rh["runs"].items()} if rh else None)
-    f["crossing_hosts"] = _fig("cost of crossing hosts (two namespaces over the network)", "-", "reported", None,
-                               "ms", None, "the two-namespace (distributed) setup does not exist yet")
+    ch = r.get("crossing_hosts")
+    f["crossing_hosts"] = _fig(
+        "cost of crossing hosts: lockstep wall ms per frame added when the controllers and memory run on "
+        "a second host (network namespace, veth link)", "-", "reported",
+        round(ch["added_ms_per_frame"], 2) if ch else None, "ms/frame", None,
+        doc.get("skipped", {}).get("crossing_hosts") or _why(doc, "crossing_hosts"),
+        one_host_ms=round(ch["one_host_ms_per_frame"], 2) if ch else None,
+        two_hosts_ms=round(ch["two_hosts_ms_per_frame"], 2) if ch else None)
     return f
 
