@@ -172,16 +172,25 @@ class FrameAssembler:
     arrive separately and out of step: the plant captures ahead of its answers, so the
     next frame's parts may come before this frame's last one. :meth:`add` returns a
     frame's parts once all ``required`` ones are in, once per frame; parts of frames
-    already handed over are ignored, and at most ``keep`` frames wait at a time."""
+    already handed over are ignored, and at most ``keep`` frames wait at a time. A part
+    of a frame more than ``keep`` frames before the last one handed over is no late
+    part but a new run (a restarted plant counts from 0 again): the assembler starts
+    over, instead of ignoring every frame until the new run overtakes the old."""
 
     def __init__(self, required: tuple[str, ...], keep: int = 8) -> None:
         self.required = required
         self.keep = keep
         self.done = -1
+        self.restarts = 0  # how often the frames went back (a new run)
         self._parts: dict[int, dict[str, object]] = {}
 
     def add(self, frame: int, name: str, part: object) -> dict[str, object] | None:
-        if frame <= self.done or name not in self.required:
+        if name not in self.required:
+            return None
+        if frame < self.done - self.keep:
+            self.done, self.restarts = -1, self.restarts + 1
+            self._parts.clear()
+        if frame <= self.done:
             return None
         parts = self._parts.setdefault(frame, {})
         parts[name] = part

@@ -7,7 +7,7 @@ from __future__ import annotations
 import threading
 
 from escher.bus import MemoryBus
-from escher.lockstep import Barrier
+from escher.lockstep import Barrier, FrameAssembler
 from escher.node import Node
 
 
@@ -123,3 +123,16 @@ def test_a_service_that_does_not_come_back_holds_the_clock_only_so_long():
     peer.token("escher/h/alive/router")  # back before the plant looked: it still waits for vision
     assert barrier.hold_while_router_away(rejoin_timeout=0.2)
     assert barrier.alive == {"router"}
+
+
+def test_the_assembler_starts_over_when_the_frames_go_back_to_a_new_run():
+    frames = FrameAssembler(("state", "left"), keep=8)
+    for k in range(100):
+        frames.add(k, "state", k)
+        assert frames.add(k, "left", k) == {"state": k, "left": k}
+    assert frames.add(95, "left", 95) is None and frames.add(95, "state", 95) is None, \
+        "a late part of a frame already handed over is ignored"
+    # A restarted plant counts from 0 again: its frames are gathered, not ignored.
+    assert frames.add(0, "state", "new") is None
+    assert frames.add(0, "left", "new") == {"state": "new", "left": "new"}
+    assert frames.restarts == 1 and frames.done == 0
