@@ -134,7 +134,7 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
     # frame. What the fault itself costs is small: the joint coasts to its last command
     # before the watchdog holds it (the living one holds at once), the checkpoint is up to
     # CHECKPOINT_EVERY old, and its first answers, if they came too late for the plant and
-    # were refused as stale, are in its efference copy. (0.00-0.38 deg over 8 runs; the
+    # were refused as stale, are in its efference copy. (0.00-0.38 deg over 9 runs; the
     # hold itself costs about 3 deg.)
     assert apart <= 0.6, report
     assert rms(error) == pytest.approx(rms(ref_error), rel=0.2, abs=0.1), report
