@@ -9,11 +9,10 @@ captures ahead of its answers, see :mod:`escher.services.plant.core`). A partici
 dies withdraws its token (at once on SIGKILL, when its link closes), so the plant stops
 waiting for it instead of timing out on every frame. A participant that joins (or comes
 back after a restart) is waited for from the next frame the plant opens (it cannot
-answer frames published before it subscribed), or from the first still-open frame it
-answers, if that is earlier: once a restarted controller's commands count, every one
-after them counts too, instead of racing the plant's clock frame by frame until the
-frame its token named (its answers to open frames it is not waited for are applied
-when they come in time and refused as stale when not).
+answer frames published before it subscribed), or from the first frame still open that
+it answers, if that is earlier. So once a restarted controller's commands count, every
+one after them counts too; before, each of its first answers was applied or refused as
+stale depending on when it came, until the frame its token named.
 
 The lockstep clock also stops while the router is away: once the router's token
 ``alive/router`` has been seen, its disappearance means nobody can hear the plant, so

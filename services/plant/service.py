@@ -5,9 +5,10 @@ Publishes, per frame: ``clock``, ``plant/joints``, ``plant/truth`` (scoring only
 lockstep it waits for every live participant (:mod:`escher.lockstep`) to answer each
 frame (or ``--answer-timeout``, a counted miss), holds its clock while the router is
 away (see :mod:`escher.lockstep`), and runs no faster than realtime while a joint's
-every controller is gone (a restart costs its wall time, as on a real head); in realtime it keeps the wall clock (a head does
-not stop for its network: the watchdog holds joints whose commands stopped) and counts
-late frames. ``--frames``/``--duration`` bound a run (exit 0 at the end).
+every controller is gone (a restart costs its wall time, as on a real head). In
+realtime it keeps the wall clock (a head does not stop for its network: the watchdog
+holds joints whose commands stopped) and counts late frames. ``--frames``/``--duration``
+bound a run (exit 0 at the end).
 """
 
 from __future__ import annotations
