@@ -20,6 +20,7 @@ def memory_command(mr: MemoryRun, state: Path) -> str:
 
 def compose_memory(mr: MemoryRun, run_dir: Path, port: int, head: str, checkpoints: Path) -> dict:
     """The stack file (as a dict): the gaze run's, with the memory up before the plant starts."""
+    checkpoints = checkpoints.resolve()  # (services run in the stack file's folder)
     stack = compose(mr.run, run_dir, port, head, checkpoints)
     if mr.memory is None:
         return stack

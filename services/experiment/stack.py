@@ -43,7 +43,9 @@ def service_name(joint: str) -> str:
 
 
 def compose(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path, fps: float = 30.0) -> dict:
-    """The stack file (as a dict) for ``run``."""
+    """The stack file (as a dict) for ``run``. Its paths are absolute: the launcher runs
+    each service in the stack file's folder, not in the caller's."""
+    run_dir, checkpoints = run_dir.resolve(), checkpoints.resolve()
     endpoint = f"tcp/127.0.0.1:{port}"
     env = {"ESCHER_CONNECT": endpoint, "ESCHER_HEAD": head, "ESCHER_LOG_LEVEL": "WARNING"}
 

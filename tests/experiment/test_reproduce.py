@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -28,6 +29,8 @@ def test_plan_is_deterministic_and_complete():
 def test_stack_has_one_process_per_service(tmp_path):
     run = plan(0, quick=True)[2]  # coordination: pan released later
     stack = compose(run, tmp_path, 7447, "h", tmp_path / "ck")
+    relative = compose(run, Path(os.path.relpath(tmp_path)), 7447, "h", Path(os.path.relpath(tmp_path / "ck")))
+    assert relative == stack, "paths in a stack file are absolute"
     assert set(stack["services"]) == {"router", "recorder", "vision", "plant", "ctl-pan", "ctl-tilt",
                                       "ctl-vergence-left", "ctl-vergence-right"}
     assert "--schedule adaptive@" in stack["services"]["ctl-pan"]["command"]
@@ -37,10 +40,12 @@ def test_stack_has_one_process_per_service(tmp_path):
 
 @pytest.mark.timeout(900)
 def test_reproduce_quick_end_to_end(tmp_path):
-    out = tmp_path / "report"
-    done = subprocess.run([sys.executable, "-m", "escher.cli", "reproduce", "--quick", "--out", str(out)],
+    # As the README's Quick start runs it: no --out, so into reports/<date> under the
+    # current folder, a relative path (the services run in each stack file's folder).
+    done = subprocess.run([sys.executable, "-m", "escher.cli", "reproduce", "--quick"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    (out,) = (tmp_path / "reports").glob("reproduce_*")
     metrics = json.loads((out / "metrics.json").read_text())
     summary = metrics["summary"]
     for section in ("fixation", "saccades", "coordination", "table", "jacobian", "oracle", "velocity"):
