@@ -297,11 +297,17 @@ def test_the_wire_carries_no_plaintext(material: security.Material,
                                        secure_stack: dict[str, str]) -> None:
     endpoint, head = secure_stack["endpoint"], secure_stack["head"]
     bus = _session(material, "fel-pan", endpoint)
+    frames = threading.Event()
+    # A camera subscriber, so that the plant's frames cross the router (a publisher sends
+    # nothing that no subscriber wants): the capture then holds pixels and headers.
+    camera = bus.subscribe(f"escher/{head}/plant/camera/left", lambda _key, _payload: frames.set())
     try:
         _pan(bus, head)
+        assert frames.wait(20), "no camera frame reached the subscriber"
         _command_pan(bus, head, 0.1, 0, count=5)
         _received(bus, head, f"escher/{head}/joint/pan/command")
     finally:
+        camera.undeclare()
         bus.close()
     sniffer: Sniffer = secure_stack["sniffer"]  # type: ignore[assignment]
     captured = sniffer.stop()
@@ -322,11 +328,22 @@ def test_the_sniffer_sees_plaintext_without_tls(tmp_path: Path) -> None:
     try:
         wait_for_port(endpoint, proc)
         bus = ZenohBus.open(ZenohSettings(connect=[endpoint]))
+        listener = ZenohBus.open(ZenohSettings(connect=[endpoint]))
+        heard = threading.Event()
+        key = f"escher/{head}/joint/pan/command"
         try:
             assert wait_for_token(bus, f"escher/{head}/alive/router")
-            bus.put(f"escher/{head}/joint/pan/command", b"in the clear")
+            listener.subscribe(key, lambda _key, _payload: heard.set())
+            # Put until it is heard (a fresh client sends nothing before it knows a
+            # subscriber), so that the payload surely crossed the wire.
+            deadline = time.monotonic() + 20
+            while not heard.is_set() and time.monotonic() < deadline:
+                bus.put(key, b"in the clear")
+                heard.wait(0.1)
+            assert heard.is_set(), "the put never reached the subscriber"
         finally:
             bus.close()
+            listener.close()
     finally:
         os.killpg(proc.pid, signal.SIGTERM)
         proc.wait(10)

@@ -49,7 +49,10 @@ def test_health_timeout_fails_up_with_a_clear_message(run: StackRun) -> None:
     assert "service 'plant' did not become healthy in time" in up.stderr
     assert f"escher/{run.head}/alive/plant" in up.stderr
     assert "controller" not in run.lines("order")
-    assert all(r["state"] in ("exited", "created") for r in run.ps(file).values())
+    # The failed launcher stops what it started (plant and router take a moment to exit).
+    wait_for(lambda: all(r["state"] in ("exited", "created") for r in run.ps(file).values()),
+             what="every service stopped after the failed up")
+    assert "controller" not in run.lines("order")
 
 
 def test_command_healthcheck_gates_the_dependent(run: StackRun) -> None:
