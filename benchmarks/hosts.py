@@ -117,13 +117,15 @@ def two_hosts(subnet: int | None = None) -> Iterator[Link]:
 # ----------------------------------------------------------------------------- the benchmark
 
 
-def _up(host: Host | None, env: dict[str, str], router: str, *extra: str) -> subprocess.Popen:
+def up(host: Host | None, env: dict[str, str], router: str, *extra: str) -> subprocess.Popen:
+    """``escher up deploy/two-hosts.yaml --router ROUTER ...`` on ``host`` (None: here)."""
     argv = escher_argv("up", str(TWO_HOSTS), "--router", router, "-t", "5", *extra)
     return subprocess.Popen(host.command(argv) if host else argv, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, start_new_session=True)
 
 
-def _stop(proc: subprocess.Popen) -> str:
+def stop(proc: subprocess.Popen) -> str:
+    """SIGTERM a launcher started by :func:`up` (SIGKILL after 30 s); its output."""
     if proc.poll() is None:
         os.killpg(proc.pid, signal.SIGTERM)
     try:
@@ -160,17 +162,17 @@ def _lockstep_run(folder: Path, link: Link | None, name: str, frames: int) -> Pa
     for key in ("ESCHER_CONNECT", "ESCHER_PORT", "ESCHER_SECRETS"):
         env.pop(key, None)
     if link is None:
-        robot = _up(None, env, f"tcp/127.0.0.1:{free_port()}", "--profile", "record", "--exit-code-from", "plant")
+        robot = up(None, env, f"tcp/127.0.0.1:{free_port()}", "--profile", "record", "--exit-code-from", "plant")
         workstation = None
     else:
         router = f"tcp/{link.a.address}:7447"
-        workstation = _up(link.b, env, router, "--host", "workstation")
-        robot = _up(link.a, env, router, "--host", "robot", "--profile", "record", "--exit-code-from", "plant")
+        workstation = up(link.b, env, router, "--host", "workstation")
+        robot = up(link.a, env, router, "--host", "robot", "--profile", "record", "--exit-code-from", "plant")
     try:
         code = robot.wait(timeout=600)
     finally:
-        log = _stop(robot)
-        ws_log = _stop(workstation) if workstation is not None else ""
+        log = stop(robot)
+        ws_log = stop(workstation) if workstation is not None else ""
     if code != 0:
         raise RuntimeError(f"{name}: the robot host exited with {code}:\n{log[-2000:]}\n{ws_log[-1500:]}")
     return folder / f"{name}_000.mcap"

@@ -8,22 +8,19 @@ crosses the link. Each host is started with its own `escher up --host NAME --rou
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 import time
 import uuid
 from pathlib import Path
 
 import numpy as np
-from escher_support import escher_command, free_port, poll_until
-from netns import Host, Link, two_hosts
+from escher_support import free_port, poll_until
+from netns import Link, two_hosts
 
 from escher import security
+from escher.benchmarks.hosts import stop, up
 from escher.launch.state import StatePaths
 from escher.services.experiment import score
 
-ROOT = Path(__file__).resolve().parents[2]
-FILE = ROOT / "deploy" / "two-hosts.yaml"
 FRAMES = 300  # 10 s of simulated time: the networks take over within the first 2 s
 
 
@@ -33,25 +30,6 @@ def _env(tmp: Path, name: str, **extra: str) -> dict[str, str]:
                ESCHER_RECORDING=str(tmp / f"{name}.mcap"), ESCHER_IMAGE_EVERY="1000",
                ESCHER_SEED="3", **extra)
     return env
-
-
-def _up(host: Host | None, env: dict[str, str], router: str, *extra: str) -> subprocess.Popen:
-    argv = escher_command("up", str(FILE), "--router", router, "-t", "5", *extra)
-    if host is not None:
-        argv = host.command(argv)
-    return subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-
-
-def _stop(proc: subprocess.Popen) -> str:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        out, _ = proc.communicate(timeout=30)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        out, _ = proc.communicate()
-    return out.decode(errors="replace")
 
 
 def _run_lockstep(tmp: Path, link: Link | None, name: str, secure: bool = False) -> score.RunData:
@@ -64,19 +42,19 @@ def _run_lockstep(tmp: Path, link: Link | None, name: str, secure: bool = False)
         env["ESCHER_SECRETS"] = str(material.folder)
     if link is None:
         router = f"tcp/127.0.0.1:{free_port()}"
-        robot = _up(None, env, router, "--profile", "record", "--exit-code-from", "plant")
+        robot = up(None, env, router, "--profile", "record", "--exit-code-from", "plant")
         workstation = None
     else:
         router = f"{'tls' if secure else 'tcp'}/{link.a.address}:7447"
         # The workstation first: its launcher waits for the robot's router, however late.
-        workstation = _up(link.b, env, router, "--host", "workstation")
-        robot = _up(link.a, env, router, "--host", "robot", "--profile", "record",
+        workstation = up(link.b, env, router, "--host", "workstation")
+        robot = up(link.a, env, router, "--host", "robot", "--profile", "record",
                     "--exit-code-from", "plant")
     try:
         code = robot.wait(timeout=300)
     finally:
-        log = _stop(robot)
-        ws_log = _stop(workstation) if workstation is not None else ""
+        log = stop(robot)
+        ws_log = stop(workstation) if workstation is not None else ""
     assert code == 0, f"robot host exited with {code}:\n{log[-4000:]}\n{ws_log[-3000:]}"
     return score.load(tmp / f"{name}_000.mcap")
 
@@ -119,8 +97,8 @@ def test_head_holds_while_the_link_is_down_and_resumes(tmp_path: Path) -> None:
     with two_hosts() as link:
         env = _env(tmp_path, "outage", ESCHER_CLOCK="realtime", ESCHER_STIMULUS="smooth_light")
         router = f"tcp/{link.a.address}:7447"
-        workstation = _up(link.b, env, router, "--host", "workstation")
-        robot = _up(link.a, env, router, "--host", "robot", "--profile", "record")
+        workstation = up(link.b, env, router, "--host", "workstation")
+        robot = up(link.a, env, router, "--host", "robot", "--profile", "record")
         try:
             state = Path(env["ESCHER_STATE_DIR"])
             _wait_state(state, "escher-two-hosts-robot",
@@ -133,8 +111,8 @@ def test_head_holds_while_the_link_is_down_and_resumes(tmp_path: Path) -> None:
             up_at = time.time()
             time.sleep(8.0)  # and after it
         finally:
-            robot_log = _stop(robot)
-            ws_log = _stop(workstation)
+            robot_log = stop(robot)
+            ws_log = stop(workstation)
     data = score.load(tmp_path / "outage_000.mcap")
     period = data.period
     # The plant's watchdog holds every joint still while no command crosses the link:
