@@ -48,6 +48,35 @@ def _run_dir(out: Path, seed: int, run: Run) -> Path:
     return out / f"seed{seed}" / run.name
 
 
+def plan_document(seeds: list[int], quick: bool, memory: bool) -> dict:
+    """What ``plan.json`` holds: every run of every seed, gaze and memory, as the code plans them.
+    A test compares the committed report's plan.json with this, so the committed report can
+    never silently describe other code."""
+    from .memory_plan import memory_plan
+    from .plan import plan
+
+    doc: dict = {"quick": quick, "seeds": seeds, "memory": memory,
+                 "runs": {str(s): [r.model_dump(mode="json") for r in plan(s, quick)] for s in seeds}}
+    if memory:
+        doc["memory_runs"] = {str(s): [m.model_dump(mode="json") for m in memory_plan(s, quick)] for s in seeds}
+    return doc
+
+
+def _commit() -> str | None:
+    """The checkout's commit (with ``+`` if the work tree has changes), if it is a git checkout."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+" if dirty else "") if head else None
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .memory_report import run_memory_experiments
     from .plan import plan
@@ -63,9 +92,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         unknown = sorted(set(args.only) - {r.name for r in plans[seeds[0]]})
         if unknown:
             raise EscherError(f"unknown runs {unknown}; runs are {[r.name for r in plans[seeds[0]]]}")
-    (out / "plan.json").write_text(json.dumps(
-        {"quick": args.quick, "seeds": seeds, "memory": not (args.only or args.no_memory),
-         "runs": {str(s): [r.model_dump(mode="json") for r in p] for s, p in plans.items()}}, indent=1))
+    doc = plan_document(seeds, args.quick, memory=not (args.only or args.no_memory))
+    commit = _commit()
+    (out / "plan.json").write_text(json.dumps(doc, indent=1))
+    (out / "commit.txt").write_text(f"{commit or 'unknown'}\n")
     port = args.port or _free_port()
     todo: list[tuple[int, Run | None]] = [
         (seed, run) for seed in seeds for run in plans[seed] if not args.only or run.name in args.only]
@@ -120,12 +150,13 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
     names.append(report.table_figure(summary, out))
     memory_md, memory = "", {}
     if meta_plan.get("memory"):
-        memory_md, memory_figures, memory = memory_report(out, meta_plan["seeds"][0], meta_plan["quick"])
+        memory_md, memory_figures, memory = memory_report(out, meta_plan["seeds"], meta_plan["quick"])
         names += memory_figures
     previous = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
     wall = wall_s if wall_s is not None else previous.get("meta", {}).get("wall_s") or math.nan
     meta = {"seeds": len(per_seed), "quick": meta_plan["quick"], "runs": sum(len(r) for r in meta_plan["runs"].values()),
             "memory": bool(meta_plan.get("memory")),
+            "commit": (out / "commit.txt").read_text().strip() if (out / "commit.txt").is_file() else None,
             "wall_s": wall, "sim_s": sim_s, "figures": names}
     (out / "metrics.json").write_text(json.dumps(
         report.jsonable({"meta": meta, "summary": summary, "per_seed": per_seed, "memory": memory}),
@@ -137,11 +168,11 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
 def _print_headline(summary: dict) -> None:
     from . import report
 
-    for section, name, label, paper, goal, cmp in report.ROWS:
-        stat = summary.get(section, {}).get(name)
-        if stat is not None and goal is not None:
-            print(f"  {label}: {report._fmt(stat['median'])} (paper {paper}; goal "
-                  f"{'≤' if cmp == 'le' else '≥'} {report._fmt(goal)})")
+    for row in report.ROWS:
+        stat = summary.get(row.section, {}).get(row.name)
+        if stat is not None and row.goal is not None:
+            print(f"  {row.label}: {report._fmt(row.value(stat))} (paper {row.paper}; goal "
+                  f"{'≤' if row.cmp == 'le' else '≥'} {report._fmt(row.goal)}; {row.met(stat).strip('*')})")
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:

@@ -66,37 +66,35 @@ def score_memory(out: Path, seed: int) -> dict:
     }
 
 
-def _fmt(v: float) -> str:
-    return "—" if v is None or not math.isfinite(v) else (f"{v:.0f}" if abs(v) >= 100 else f"{v:.3g}")
+def memory_report(out: Path, seeds: list[int] | int = 0, quick: bool = False) -> tuple[str, list[str], dict]:
+    """The report section (markdown), its figures (written into ``out``, from the first seed)
+    and its metrics: median and range over ``seeds``, and each seed's own under ``per_seed``."""
+    from .report import ROW_MET, Row, _fmt, aggregate
 
-
-def _met(value: float, goal: float | None, cmp: str | None) -> str:
-    if goal is None or not math.isfinite(value):
-        return ""
-    ok = {"ge": value >= goal, "le": value <= goal, "eq": value == goal}[cmp or "ge"]
-    return "yes" if ok else "no"
-
-
-def memory_report(out: Path, seed: int = 0, quick: bool = False) -> tuple[str, list[str], dict]:
-    """The report section (markdown), its figures (written into ``out``) and its metrics."""
-    metrics = score_memory(out, seed)
-    names = figures(out, seed)
+    seeds = [seeds] if isinstance(seeds, int) else list(seeds)
+    per_seed = [score_memory(out, s) for s in seeds]
+    summary = aggregate(per_seed)
+    names = figures(out, seeds[0])
+    verdict = "met (quick: indicative)" if quick else "met"
     lines = ["## Sensorimotor memory (§4, Fig 8)", "",
-             f"Seed {seed}{', quick runs' if quick else ''}: a training run (memory learning), then held-out "
-             "gestures with the map read-only and reproduction on, and the same without the memory. "
-             "Labels come from the plant's ground truth, never from the memory.", "",
-             "| | reproduction | paper | goal | met |", "|---|---|---|---|---|"]
+             f"{len(seeds)} seed(s){', quick runs' if quick else ''}: per seed, a training run (memory learning), "
+             "then held-out gestures with the map read-only and reproduction on, and the same without the memory. "
+             "Labels come from the plant's ground truth, never from the memory. Median over seeds [range].", "",
+             f"| figure | paper | goal | escher | {verdict} |", "|---|---|---|---|---|"]
     for section, name, label, paper, goal, cmp in GOALS["rows"]:
-        value = metrics.get(section, {}).get(name, math.nan)
-        sign = {"ge": "≥ ", "le": "≤ ", "eq": ""}.get(cmp or "", "")
-        lines.append(f"| {label} | {_fmt(value)} | {paper} | {sign + _fmt(goal) if goal is not None else ''} "
-                     f"| {_met(value, goal, cmp)} |")
-    c = metrics["categorisation"]
-    lines += ["", f"{_fmt(c['patterns'])} training gestures; map quantisation error {_fmt(c['quantisation_error'])}, "
-              f"topographic error {_fmt(c['topographic_error'])}. "
-              f"{_fmt(metrics['imitation']['reproductions'])} reproductions played.", ""]
+        stat = summary.get(section, {}).get(name)
+        if stat is None:
+            continue
+        row = Row(section, name, label, paper, goal, cmp)
+        spread = f" [{_fmt(stat['min'])}–{_fmt(stat['max'])}]" if stat["seeds"] > 1 else ""
+        goal_text = "—" if goal is None else ROW_MET[cmp or ""] + _fmt(goal)
+        lines.append(f"| {label} | {paper} | {goal_text} | {_fmt(stat['median'])}{spread} | {row.met(stat)} |")
+    c, im = summary["categorisation"], summary["imitation"]
+    lines += ["", f"Training gestures per seed: {_fmt(c['patterns']['median'])} [{_fmt(c['patterns']['min'])}–"
+              f"{_fmt(c['patterns']['max'])}]; reproductions played per seed: {_fmt(im['reproductions']['median'])}. "
+              f"Figures from seed {seeds[0]}.", ""]
     lines += [f"![{n}]({n})" for n in names]
-    return "\n".join(lines) + "\n", names, metrics
+    return "\n".join(lines) + "\n", names, {"summary": summary, "per_seed": per_seed, "seeds": seeds}
 
 
 def figures(out: Path, seed: int) -> list[str]:

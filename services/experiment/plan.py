@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from escher.schemas.messages import JOINTS
@@ -27,6 +28,8 @@ class Joint(BaseModel):
     mode: str = "adaptive"
     control: Literal["position", "velocity"] = "position"
     release_s: float | None = Field(None, description="held until this sim time, then `mode`")
+    fixed_from_s: float | None = Field(
+        None, description="from this sim time on, the network stays on but stops learning (mode `fixed`)")
 
 
 class Run(BaseModel):
@@ -39,6 +42,8 @@ class Run(BaseModel):
     joints: dict[str, Joint]
     resume_from: str | None = Field(None, description="start from this run's learned weights")
     score_from_s: float = Field(0.0, description="scoring window starts here (after learning)")
+    probe_from_s: float | None = Field(
+        None, description="a probe phase starts here: learning off, behaviour scored as learned")
 
 
 def _joints(pan: Joint, tilt: Joint, left: Joint, right: Joint) -> dict[str, Joint]:
@@ -49,17 +54,33 @@ HELD = Joint(mode="held")
 LINEAR = Joint(mode="linear")
 ADAPTIVE = Joint(mode="adaptive")
 ORACLE = Joint(kind="oracle", mode="oracle")
+PREDICTIVE = Joint(kind="oracle", mode="predictive")
+
+
+def probe(from_s: float) -> Joint:
+    """Adaptive until ``from_s``, then the learned network with learning off."""
+    return Joint(mode="adaptive", fixed_from_s=from_s)
+
+
+PROBE_S = 35.0  # the saccade run's probe phase: about 24 flashes, never fewer than 20
+
+
+def joint_seed(seed: int, joint: str) -> int:
+    """Each controller's own seed, derived from the run's seed and its joint: four networks
+    that start bit-identical would make pan a clone of the eyes in the pan-controlled runs."""
+    return int(np.random.SeedSequence([seed, JOINTS.index(joint)]).generate_state(1)[0])
 
 
 def plan(seed: int, quick: bool = False) -> list[Run]:
-    """Every run of one seed, in the order they must run (saccades resume fixation)."""
+    """Every run of one seed, in the order they must run (saccades resume fixation, the
+    pan-controlled neural cell of Fig 7 resumes coordination)."""
     scale = 0.35 if quick else 1.0
 
     def d(seconds: float) -> float:
         return round(seconds * scale, 3)
 
     light = Scenario(name="smooth_light", seed=seed, duration_s=d(60) + 1, stimulus=SmoothLight())
-    flashes = Scenario(name="peripheral_flashes", seed=seed, duration_s=d(60) + 1,
+    flashes = Scenario(name="peripheral_flashes", seed=seed, duration_s=d(60) + PROBE_S + 1,
                        stimulus=PeripheralFlashes(first_s=0.5, gap_s=(0.3, 0.6), duration_s=1.0))
     pendulum = Scenario(name="pendulum", seed=seed, duration_s=d(60) + 1, stimulus=PendulumParams())
     velocity = Joint(mode="adaptive", control="velocity")
@@ -69,16 +90,21 @@ def plan(seed: int, quick: bool = False) -> list[Run]:
         # frozen; tilt, shared by both eyes, adaptive.
         Run(name="fixation", experiment="fixation", scenario=light, duration_s=d(60),
             joints=_joints(HELD, ADAPTIVE, LINEAR, ADAPTIVE), score_from_s=d(30)),
-        # Fig 5: peripheral flashes, starting from what fixation learned (as in the paper).
-        Run(name="saccades", experiment="saccades", scenario=flashes, duration_s=d(60),
-            joints=_joints(HELD, ADAPTIVE, LINEAR, ADAPTIVE), resume_from="fixation"),
+        # Fig 5: peripheral flashes, starting from what fixation learned (as in the paper);
+        # then a probe phase with learning off, where the learned behaviour is scored.
+        Run(name="saccades", experiment="saccades", scenario=flashes, duration_s=d(60) + PROBE_S,
+            joints=_joints(HELD, probe(d(60)), LINEAR, probe(d(60))), resume_from="fixation",
+            probe_from_s=d(60)),
         # Fig 6: vergences (and tilt) learn first; pan is released a third of the way in.
         Run(name="coordination", experiment="coordination", scenario=pendulum, duration_s=d(60),
             joints=_joints(Joint(mode="adaptive", release_s=d(20)), ADAPTIVE, ADAPTIVE, ADAPTIVE),
             score_from_s=d(20)),
     ]
     # Fig 7: the four cells of the table (pan not controlled / controlled, linear / neural);
-    # "controlled" pan runs under the same kind of control as the vergences.
+    # "controlled" pan runs under the same kind of control as the vergences. The paper's
+    # table follows the emerged coordination, so the pan-controlled neural cell resumes the
+    # coordination run's weights (the freezing protocol); the same cell from scratch is an
+    # extra, labelled row.
     for pan_on in (False, True):
         for neural in (False, True):
             eye = ADAPTIVE if neural else LINEAR
@@ -86,12 +112,21 @@ def plan(seed: int, quick: bool = False) -> list[Run]:
             name = f"table_pan{'on' if pan_on else 'off'}_{'neural' if neural else 'linear'}"
             runs.append(Run(name=name, experiment="table", scenario=pendulum, duration_s=d(40),
                             joints=_joints(pan, ADAPTIVE if neural else LINEAR, eye, eye),
-                            score_from_s=d(20)))
+                            score_from_s=d(20), resume_from="coordination" if pan_on and neural else None))
+    runs.append(Run(name="table_panon_neural_scratch", experiment="table_extra", scenario=pendulum,
+                    duration_s=d(40), joints=_joints(ADAPTIVE, ADAPTIVE, ADAPTIVE, ADAPTIVE),
+                    score_from_s=d(20)))
     runs += [
         Run(name="oracle_fixation", experiment="oracle", scenario=light, duration_s=d(30),
             joints=_joints(ORACLE, ORACLE, ORACLE, ORACLE), score_from_s=d(5)),
         Run(name="oracle_pendulum", experiment="oracle", scenario=pendulum, duration_s=d(30),
             joints=_joints(ORACLE, ORACLE, ORACLE, ORACLE), score_from_s=d(5)),
+        # The same exact model, aiming where the target will be when the command is judged
+        # (a constant-velocity prediction over the loop delay, as a Smith predictor does).
+        Run(name="predictive_fixation", experiment="oracle", scenario=light, duration_s=d(30),
+            joints=_joints(PREDICTIVE, PREDICTIVE, PREDICTIVE, PREDICTIVE), score_from_s=d(5)),
+        Run(name="predictive_pendulum", experiment="oracle", scenario=pendulum, duration_s=d(30),
+            joints=_joints(PREDICTIVE, PREDICTIVE, PREDICTIVE, PREDICTIVE), score_from_s=d(5)),
         Run(name="velocity_fixation", experiment="velocity", scenario=light, duration_s=d(60),
             joints=_joints(HELD, velocity, velocity_linear, velocity), score_from_s=d(30)),
         Run(name="velocity_pendulum", experiment="velocity", scenario=pendulum, duration_s=d(40),

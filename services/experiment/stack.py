@@ -21,7 +21,7 @@ import yaml
 from escher.errors import EscherError
 from escher.schemas.messages import JOINTS
 
-from .plan import Run
+from .plan import Run, joint_seed
 
 RECORDED = ("clock", "plant/joints", "plant/truth", "vision/**", "joint/**", "memory/**")
 
@@ -29,13 +29,17 @@ RECORDED = ("clock", "plant/joints", "plant/truth", "vision/**", "joint/**", "me
 def _fel_command(run: Run, joint: str, checkpoint: Path, fps: float) -> str:
     spec = run.joints[joint]
     if spec.kind == "oracle":
-        return f"escher run oracle --joint {joint} --input vision"
-    mode, schedule = spec.mode, ""
+        predict = " --predict velocity" if spec.mode == "predictive" else ""
+        return f"escher run oracle --joint {joint} --input vision{predict}"
+    mode, changes = spec.mode, []
     if spec.release_s is not None:
-        schedule = f" --schedule {mode}@{int(math.ceil(spec.release_s * fps))}"
+        changes.append(f"{mode}@{int(math.ceil(spec.release_s * fps))}")
         mode = "held"
+    if spec.fixed_from_s is not None:
+        changes.append(f"fixed@{int(math.ceil(spec.fixed_from_s * fps))}")
+    schedule = f" --schedule {','.join(changes)}" if changes else ""
     return (f"escher run fel --joint {joint} --mode {mode} --control {spec.control}"
-            f" --seed {run.scenario.seed} --checkpoint {checkpoint}{schedule}")
+            f" --seed {joint_seed(run.scenario.seed, joint)} --checkpoint {checkpoint}{schedule}")
 
 
 def service_name(joint: str) -> str:

@@ -71,7 +71,10 @@ class FelParams(BaseModel):
     hidden: int = Field(12, ge=1, le=256)
     learning_rate: float = Field(0.02, ge=0, le=10)
     momentum: float = Field(0.8, ge=0, lt=1)
-    weight_decay: float = Field(1e-5, ge=0, le=1)
+    weight_decay: float = Field(
+        1e-4, ge=0, le=0.1,
+        description="share of every weight removed per learning update, outside the momentum term "
+                    "(1e-4: an unsupported weight halves in about 7000 updates, 4 min of learning)")
     delay_frames: int = Field(2, ge=0, le=30, description="frames between a command and its effect")
     dominance_smoothing: float = Field(0.05, gt=0, le=1, description="EMA factor of the reported dominance")
     recentre_after_frames: int = Field(

@@ -3,8 +3,9 @@
 As in the paper (§3.3): the input and output layers are linear and only normalise
 (fixed scales, so the function learned does not drift as statistics change), the hidden
 layer is arctangent sigmoids. Training is gradient steps with momentum (Rumelhart,
-Hinton & Williams) and weight decay (a pull of every weight towards zero, which keeps
-continuous adaptation from letting weights degenerate).
+Hinton & Williams) and weight decay (every update shrinks every weight by a fixed
+fraction, outside the momentum term, which keeps continuous adaptation from letting
+weights degenerate: weights that no error keeps up fade back towards zero).
 
 The feedback-error-learning update: the conventional feedback controller's output
 ``u_fb`` is the error of the network's output, so after the network produced
@@ -53,12 +54,16 @@ class Network:
         dz = delta * self.w2 / (1.0 + z * z)
         grads = [np.outer(dz, xs), dz, delta * h, delta]
         params = [self.W1, self.b1, self.w2, self.b2]
-        for i, (p, g) in enumerate(zip(params, grads, strict=True)):
-            self._v[i] = momentum * self._v[i] + rate * (g - decay * p)
-        self.W1 = self.W1 + self._v[0]
-        self.b1 = self.b1 + self._v[1]
-        self.w2 = self.w2 + self._v[2]
-        self.b2 = float(self.b2 + self._v[3])
+        for i, g in enumerate(grads):
+            self._v[i] = momentum * self._v[i] + rate * g
+        # Weight decay is decoupled from the momentum term: each update shrinks every
+        # weight by the fraction ``decay`` (inside the momentum sum it would be scaled by
+        # the learning rate and be too weak to matter at any sensible setting).
+        keep = 1.0 - decay
+        self.W1 = keep * params[0] + self._v[0]
+        self.b1 = keep * params[1] + self._v[1]
+        self.w2 = keep * params[2] + self._v[2]
+        self.b2 = float(keep * params[3] + self._v[3])
         self.updates += 1
 
     def weight_norm(self) -> float:

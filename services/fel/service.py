@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gain", type=float, help="reflex gain, rad per px (default 3e-4)")
     parser.add_argument("--learning-rate", type=float, help="default 0.02")
     parser.add_argument("--hidden", type=int, help="hidden units (default 12)")
-    parser.add_argument("--weight-decay", type=float, help="default 1e-5")
+    parser.add_argument("--weight-decay", type=float,
+                        help="share of each weight removed per update (default 1e-4)")
     parser.add_argument("--delay-frames", type=int, help="loop delay in frames (default 2)")
     parser.add_argument("--schedule", type=_schedule, default=[], metavar="MODE@FRAME[,...]",
                         help="mode changes at given frames, e.g. adaptive@600 (freeze, then release)")

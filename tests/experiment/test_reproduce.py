@@ -19,11 +19,27 @@ from escher.services.experiment.stack import compose
 def test_plan_is_deterministic_and_complete():
     runs = plan(3, quick=True)
     assert [r.name for r in runs] == [r.name for r in plan(3, quick=True)]
-    assert {r.experiment for r in runs} == {"fixation", "saccades", "coordination", "table", "oracle", "velocity"}
+    assert {r.experiment for r in runs} == {"fixation", "saccades", "coordination", "table", "table_extra", "oracle",
+                                           "velocity"}
     assert all(r.scenario.seed == 3 for r in runs)
     fixation = runs[0]
     assert fixation.joints["vergence_left"].mode == "linear"
     assert fixation.joints["vergence_right"].mode == "adaptive"
+
+
+def test_each_controller_has_its_own_seed_and_the_probe_turns_learning_off(tmp_path):
+    runs = {r.name: r for r in plan(0)}
+    stack = compose(runs["saccades"], tmp_path, 7447, "h", tmp_path / "ck")
+    commands = {name: stack["services"][name]["command"] for name in stack["services"] if name.startswith("ctl-")}
+    seeds = {name: cmd.split("--seed ")[1].split()[0] for name, cmd in commands.items()}
+    assert len(set(seeds.values())) == 4, seeds
+    frame = int(runs["saccades"].probe_from_s * 30)
+    assert f"--schedule fixed@{frame}" in commands["ctl-vergence-right"]
+    assert "--schedule" not in commands["ctl-vergence-left"]  # the linear reference eye
+    assert runs["table_panon_neural"].resume_from == "coordination"
+    assert runs["table_panon_neural_scratch"].resume_from is None
+    oracle = compose(runs["predictive_pendulum"], tmp_path, 7447, "h", tmp_path / "ck")
+    assert "--predict velocity" in oracle["services"]["ctl-pan"]["command"]
 
 
 def test_stack_has_one_process_per_service(tmp_path):
@@ -50,20 +66,32 @@ def test_reproduce_quick_end_to_end(tmp_path):
     summary = metrics["summary"]
     for section in ("fixation", "saccades", "coordination", "table", "jacobian", "oracle", "velocity"):
         assert section in summary
-    for name in ("fig4_fixation.png", "fig5_saccades.png", "fig6_coordination.png", "fig7_table.png"):
+    for name in ("fig4_fixation.png", "fig5_saccades.png", "fig5_learning_curve.png", "fig6_coordination.png",
+                 "fig7_table.png"):
         assert (out / name).stat().st_size > 5000
     report = (out / "report.md").read_text()
     assert "| Fig 7: neural / linear, pan not controlled | 0.28 |" in report
+    assert "Quick run: indicative only" in report and "met (quick: indicative)" in report
+    # The same rows as the full report: every row of the table has a value.
+    from escher.services.experiment.report import ROWS
+    for row in ROWS:
+        assert f"| {row.label} |" in report, row.label
+    # The probe phase (learning off) has enough flashes, and misses are counted, not dropped.
+    assert summary["saccades"]["probe_flashes"]["median"] >= 20
+    assert "never_acquired_right" in summary["saccades"]
+    assert math.isfinite(summary["oracle"]["learned_over_predictive_pendulum"]["median"])
     # The learning eye beats the reflex eye, and learning helps the pendulum table.
     assert summary["fixation"]["rms_px_right"]["median"] < summary["fixation"]["rms_px_left"]["median"]
     assert summary["table"]["ratio_pan_off"]["median"] < 1.0
     assert math.isfinite(summary["fixation"]["dominance_time_s"]["median"])
     # The memory (§4): classes found, reproductions played as the prototypes say.
-    memory = metrics["memory"]
+    memory = {section: {name: stat["median"] for name, stat in values.items()}
+              for section, values in metrics["memory"]["summary"].items()}
     assert memory["categorisation"]["classes"] >= 2 and memory["categorisation"]["adjusted_rand_index"] > 0.5
     assert memory["imitation"]["reproductions"] >= 1
     assert memory["imitation"]["correlation_prototype_median"] > 0.9
     assert math.isfinite(memory["stability_none"]["rms_px_median"])
+    assert len(metrics["memory"]["per_seed"]) == 1
     assert (out / "fig8_umatrix.png").stat().st_size > 5000
     assert "Fig 8" in report
 
@@ -76,7 +104,7 @@ def test_reproduce_quick_end_to_end(tmp_path):
         for name, stat in values.items():
             np.testing.assert_equal(rescored[section][name]["median"], stat["median"])
     memory_again = json.loads((out / "metrics.json").read_text())["memory"]
-    assert memory_again["categorisation"] == memory["categorisation"]
+    assert memory_again["summary"]["categorisation"] == metrics["memory"]["summary"]["categorisation"]
     single = subprocess.run([sys.executable, "-m", "escher.cli", "analyze",
                              str(out / "seed0" / "fixation" / "run.mcap")],
                             capture_output=True, text=True, timeout=120)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from escher.schemas.messages import Prototype
-from escher.services.fel import toyplant as tp
+import toyplant as tp
 from escher.services.fel.core import FelController, FelParams, JointInput
 from escher.services.fel.network import Network
 
@@ -89,8 +89,21 @@ def test_weight_decay_shrinks_weights_without_error():
     norm = n.weight_norm()
     _, cache = n.forward(np.zeros(3))
     for _ in range(50):
-        n.learn(cache, 0.0, rate=0.1, momentum=0.0, decay=0.1)
+        n.learn(cache, 0.0, rate=0.1, momentum=0.9, decay=0.01)
+    # Decoupled from the learning rate and the momentum: exactly 1 % a step.
     assert n.weight_norm() == pytest.approx(norm * (1 - 0.01) ** 50, rel=1e-6)
+
+
+def test_default_weight_decay_matters_over_one_run():
+    # One minute of learning (1800 frames) on the toy eye, with and without the default
+    # decay: the decay must change the learned weights measurably, not by a rounding.
+    norms = {}
+    for decay in (0.0, FelParams(joint="vergence_right").weight_decay):
+        ctl = FelController(FelParams(joint="vergence_right", weight_decay=decay, seed=4))
+        tp.run(ctl, tp.jumps(4), 1800)
+        norms[decay] = ctl.net.weight_norm()
+    without, with_decay = norms.values()
+    assert with_decay < 0.9 * without
 
 
 def inp(frame: int, e: float = 100.0, seen: bool = True) -> JointInput:

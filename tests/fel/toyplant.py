@@ -1,4 +1,4 @@
-"""A one-joint eye behind ESCHeR's lens, with the loop delay: for tests and benchmarks.
+"""A one-joint eye behind ESCHeR's lens, with the loop delay: for tests.
 
 A single rotation (the eye's azimuth) looks at a target moving in azimuth. The
 image error is the lens curve of the angular error, so the image-to-joint gain is as
@@ -18,7 +18,7 @@ import numpy as np
 
 from escher.services.plant.lens import LensModel
 
-from .core import FelController, JointInput
+from escher.services.fel.core import FelController, JointInput
 
 
 @dataclass
