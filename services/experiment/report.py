@@ -70,6 +70,8 @@ def score_seed(runs: list[Run], data: Mapping[str, RunData]) -> dict[str, dict[s
     left = _median([a.frames["left"] for a in acq])
     right = _median([a.frames["right"] for a in acq])
     floor = _median([a.floor["right"] for a in acq])
+    left_c = _median([a.censored("left") for a in acq])
+    right_c = _median([a.censored("right") for a in acq])
     near20 = [a for a in acq if 15 <= a.start_deg["right"] <= 25]
     near20_h = [a for a in near20 if a.mostly_horizontal]
     m["saccades"] = {
@@ -78,9 +80,10 @@ def score_seed(runs: list[Run], data: Mapping[str, RunData]) -> dict[str, dict[s
         "acquisition_frames_right_adaptive": right,
         "floor_frames_right": floor,
         "frames_above_floor_right": _median([a.frames["right"] - a.floor["right"] for a in acq]),
-        "acquisition_ratio_linear_over_adaptive": _ratio(left, right),
-        "floor_ratio_linear_over_floor": _ratio(left, floor),
-        "ratio_over_floor_ratio": _ratio(_ratio(left, right), _ratio(left, floor)),
+        # Ratios count a flash never acquired as the flash's length: a lower bound then.
+        "acquisition_ratio_linear_over_adaptive": _ratio(left_c, right_c),
+        "floor_ratio_linear_over_floor": _ratio(left_c, floor),
+        "ratio_over_floor_ratio": _ratio(_ratio(left_c, right_c), _ratio(left_c, floor)),
         "saccade_20deg_horizontal_frames": _median([a.frames["right"] for a in near20_h]),
         "saccade_20deg_horizontal_floor": _median([a.floor["right"] for a in near20_h]),
         "saccade_20deg_horizontal_n": float(len(near20_h)),
@@ -208,8 +211,8 @@ ROWS: list[Row] = [
     Row("fixation", "residual_max_deg_right", "Fig 4: adaptive eye's true angular error, max (deg), worst seed",
         "never above 2", 2.0, "le", "worst"),
     Row("fixation", "residual_rms_deg_right", "Fig 4: adaptive eye's true angular error, RMS (deg)", "—", 0.6, "le"),
-    Row("saccades", "acquisition_ratio_linear_over_adaptive", "Fig 5: acquisition time, linear / adaptive (probe)",
-        "5", 5.0, "ge"),
+    Row("saccades", "acquisition_ratio_linear_over_adaptive", "Fig 5: acquisition time, linear / adaptive (probe; "
+        "a flash never acquired counts as its 30 frames, so a lower bound)", "5", 5.0, "ge"),
     Row("saccades", "floor_ratio_linear_over_floor", "Fig 5: … the same ratio if the adaptive eye were at the "
         "physical floor", "—"),
     Row("saccades", "ratio_over_floor_ratio", "Fig 5: linear / adaptive as a share of the floor's own ratio",

@@ -187,6 +187,11 @@ class Acquisition:
     horizontal_deg: dict[str, float]  # the start's horizontal and vertical parts, per eye
     vertical_deg: dict[str, float]
     first_gain: float  # the adaptive eye's first command / the rotation needed (1: exact)
+    length: float = math.inf  # frames the flash was shown
+
+    def censored(self, eye: str) -> float:
+        """Frames to acquire, with never counted as the flash's length (a lower bound)."""
+        return min(self.frames[eye], self.length)
 
     @property
     def mostly_horizontal(self) -> bool:
@@ -227,7 +232,7 @@ def acquisitions(data: RunData, start_s: float = 0.0, joint: str = "vergence_rig
             if (data.kind[joint][k] == "position" and data.seen[eye][k] and abs(truth) >= math.radians(5.0)
                     and math.isfinite(data.command[joint][k])):
                 gain = float((data.command[joint][k] - data.q[joint][k]) / truth)
-            out.append(Acquisition(float(data.t[k]), start, frames, floor, hor, ver, gain))
+            out.append(Acquisition(float(data.t[k]), start, frames, floor, hor, ver, gain, float(end - k)))
         k = end
     return out
 
