@@ -10,12 +10,21 @@ reads it.
 
 Input: vision's target observations (``--input vision``, the learners' own signals)
 or the plant's ground-truth pixels (``--input truth``: perfect perception too).
+
+Aim: ``--predict none`` (default) aims at where the target was in the frame answered,
+so under the loop's delay it lags a moving target. ``--predict velocity`` or
+``acceleration`` is the delay-compensated oracle (:mod:`.predict`): it aims where a
+constant-velocity or constant-acceleration fit of the last ``--predict-frames``
+triangulated points puts the target ``--predict-lead`` frames later (default 2: the
+frame that first shows the command's effect).
 """
 
 from __future__ import annotations
 
 import argparse
 
+from escher.argtypes import positive_float
+from escher.errors import ConfigError
 from escher.lockstep import FrameAssembler, declare_participant
 from escher.node import Node
 from escher.schemas import keys
@@ -24,15 +33,25 @@ from escher.schemas.messages import (
 )
 from escher.services.plant.oracle import OracleGaze
 
+from .predict import PREDICTORS, TargetPredictor
+
 
 class OracleJoint:
     """Pure core: gathers one frame's inputs, answers with this joint's command."""
 
-    def __init__(self, joint: str, pan_share: float = 0.5) -> None:
+    def __init__(self, joint: str, pan_share: float = 0.5, predict: str = "none",
+                 predict_frames: int | None = None, predict_lead: float = 2.0,
+                 predict_jump_m: float = 0.1) -> None:
         if joint not in JOINTS:
             raise ValueError(f"unknown joint {joint!r}; expected one of {JOINTS}")
+        if predict not in PREDICTORS:
+            raise ValueError(f"unknown predictor {predict!r}; expected one of {list(PREDICTORS)}")
         self.joint = joint
         self.gaze = OracleGaze(pan_share=pan_share)
+        order = PREDICTORS[predict]
+        self.predict = predict
+        self.predictor = (None if order is None
+                          else TargetPredictor(order, predict_frames, predict_lead, predict_jump_m))
         self._frames = FrameAssembler(("state", *EYES))
 
     def on_joints(self, state: JointState) -> JointCommand | None:
@@ -62,7 +81,12 @@ class OracleJoint:
         return self._command(state.frame, state.t, pixels, {j: r.q for j, r in state.joints.items()})
 
     def _command(self, frame: int, t: float, pixels: dict, q: dict[str, float]) -> JointCommand:
-        solution = self.gaze.solve(pixels, q)
+        if self.predictor is None:
+            solution = self.gaze.solve(pixels, q)
+        else:
+            aim = self.predictor.update(frame, self.gaze.target_point(pixels, q),
+                                        binocular=all(pixels[eye] is not None for eye in EYES))
+            solution = None if aim is None else self.gaze.solve_point(aim, q)
         if solution is None:
             return JointCommand(t=t, frame=frame, joint=self.joint, kind="hold", mode="oracle")
         return JointCommand(t=t, frame=frame, joint=self.joint, kind="position",
@@ -75,14 +99,56 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="target pixels from vision (default) or from the plant's ground truth")
     parser.add_argument("--pan-share", type=float, default=0.5,
                         help="share of the horizontal gaze shift taken by pan (0..1)")
+    parser.add_argument("--predict", choices=list(PREDICTORS), default="none",
+                        help="aim at the target as seen (none, default) or as predicted over the "
+                             "loop delay by a constant-velocity (velocity) or constant-acceleration "
+                             "(acceleration) fit")
+    parser.add_argument("--predict-frames", type=_history_frames, default=None,
+                        help="frames of history the fit uses (>= 2 for velocity, >= 3 for "
+                             "acceleration; default 3 and 5)")
+    parser.add_argument("--predict-lead", type=_lead_frames, default=2.0,
+                        help="frames ahead of the answered frame to aim at (default 2: the frame "
+                             "that first shows the command's effect)")
+    parser.add_argument("--predict-jump", type=positive_float, default=0.1, metavar="METRES",
+                        help="start the history over when the target lands this far from its "
+                             "prediction (default 0.1 m)")
+
+
+def _history_frames(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"expected an integer number of frames >= 2, got {text!r}")
+    return value
+
+
+def _lead_frames(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value < 1e6:
+        raise argparse.ArgumentTypeError(f"expected a number of frames >= 0, got {text!r}")
+    return value
 
 
 def service_name(args: argparse.Namespace) -> str:
     return f"oracle-{args.joint}"
 
 
+def core_from_args(args: argparse.Namespace) -> OracleJoint:
+    """The core the flags describe; ConfigError (one line) for a combination they refuse."""
+    try:
+        return OracleJoint(args.joint, args.pan_share, args.predict, args.predict_frames,
+                           args.predict_lead, args.predict_jump)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def run(node: Node, args: argparse.Namespace) -> int:
-    core = OracleJoint(args.joint, args.pan_share)
+    core = core_from_args(args)
     out = node.publisher(keys.command(args.joint), JointCommand)
 
     def send(cmd: JointCommand | None) -> None:
@@ -95,12 +161,20 @@ def run(node: Node, args: argparse.Namespace) -> int:
         node.subscribe(keys.JOINTS, JointState, lambda m: send(core.on_joints(m)))
         for eye in EYES:
             node.subscribe(keys.target(eye), TargetObservation, lambda m: send(core.on_observation(m)))
-    node.serve_config(lambda: ("oracle", {"input": args.input, "pan_share": core.gaze.pan_share}),
-                      _refuse)
+    node.serve_config(lambda: ("oracle", {"input": args.input, "pan_share": core.gaze.pan_share,
+                                          **_predict_config(core)}), _refuse)
     declare_participant(node, args.joint)
     node.ready()
     node.spin()
     return 0
+
+
+def _predict_config(core: OracleJoint) -> dict:
+    p = core.predictor
+    if p is None:
+        return {"predict": "none"}
+    return {"predict": core.predict, "predict_frames": p.frames, "predict_lead": p.lead,
+            "predict_jump_m": p.jump_m, "predict_resets": p.resets}
 
 
 def _refuse(mode: str | None, params: dict) -> None:
