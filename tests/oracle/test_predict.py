@@ -226,3 +226,27 @@ def test_bad_flags_get_one_line(argv, expected, capsys):
     assert exit_.value.code == 2
     err = capsys.readouterr().err
     assert expected in err and "Traceback" not in err
+
+
+# ------------------------------------------------------------------------------ the service
+
+
+def test_the_service_runs_the_predictive_oracle_its_flags_describe():
+    """The real ``run()`` on the in-memory bus: commands aim at frame k + 2, the config says how."""
+    from robustness.fuzz_harness import Running
+
+    from escher.schemas import codec, keys
+    from escher.schemas.messages import JointCommand
+
+    args = parse("--input", "truth", "--predict", "acceleration")
+    svc = Running("oracle-pan", "predict", lambda node: oracle_service.run(node, args))
+    got: list[JointCommand] = []
+    svc.subscribe(keys.command("pan"), lambda _k, p: got.append(codec.decode(p, JointCommand)))
+    for k in range(12):
+        svc.put(keys.TRUTH, codec.encode(truth(k, moving(k))))
+    reply = svc.config()
+    assert [c.frame for c in got] == list(range(12))
+    assert abs(got[-1].value - OracleGaze().solve_point(moving(13), Q0)["pan"]) < 1e-8
+    assert reply.params["predict"] == "acceleration" and reply.params["predict_frames"] == 5
+    assert reply.params["predict_lead"] == 2.0 and reply.params["predict_resets"] == 0
+    assert svc.stop() == 0
