@@ -122,7 +122,8 @@ def plan(seed: int, quick: bool = False) -> list[Run]:
         Run(name="oracle_pendulum", experiment="oracle", scenario=pendulum, duration_s=d(30),
             joints=_joints(ORACLE, ORACLE, ORACLE, ORACLE), score_from_s=d(5)),
         # The same exact model, aiming where the target will be when the command is judged
-        # (a constant-velocity prediction over the loop delay, as a Smith predictor does).
+        # (a least-squares parabola through the last 5 frames, over the loop delay, as a Smith
+        # predictor does).
         Run(name="predictive_fixation", experiment="oracle", scenario=light, duration_s=d(30),
             joints=_joints(PREDICTIVE, PREDICTIVE, PREDICTIVE, PREDICTIVE), score_from_s=d(5)),
         Run(name="predictive_pendulum", experiment="oracle", scenario=pendulum, duration_s=d(30),

@@ -29,7 +29,7 @@ RECORDED = ("clock", "plant/joints", "plant/truth", "vision/**", "joint/**", "me
 def _fel_command(run: Run, joint: str, checkpoint: Path, fps: float) -> str:
     spec = run.joints[joint]
     if spec.kind == "oracle":
-        predict = " --predict velocity" if spec.mode == "predictive" else ""
+        predict = " --predict acceleration" if spec.mode == "predictive" else ""
         return f"escher run oracle --joint {joint} --input vision{predict}"
     mode, changes = spec.mode, []
     if spec.release_s is not None:

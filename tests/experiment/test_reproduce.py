@@ -39,7 +39,7 @@ def test_each_controller_has_its_own_seed_and_the_probe_turns_learning_off(tmp_p
     assert runs["table_panon_neural"].resume_from == "coordination"
     assert runs["table_panon_neural_scratch"].resume_from is None
     oracle = compose(runs["predictive_pendulum"], tmp_path, 7447, "h", tmp_path / "ck")
-    assert "--predict velocity" in oracle["services"]["ctl-pan"]["command"]
+    assert "--predict acceleration" in oracle["services"]["ctl-pan"]["command"]
 
 
 def test_stack_has_one_process_per_service(tmp_path):
