@@ -321,5 +321,23 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def entry() -> None:
+    """The ``escher`` program: :func:`main`, then an exit that skips interpreter finalization.
+
+    Zenoh's native threads may still hand a last callback (or drop one) to Python after a
+    session is closed; during finalization such a thread is stopped with a forced unwind
+    that the Rust side cannot pass on, and the process aborts ("FATAL: exception not
+    rethrown", exit -6) after its work is done. A finished ``escher up`` once failed a
+    reproduction run that way. Every command cleans up before it returns (sessions closed,
+    files finished, state saved), so exiting right after flushing loses nothing."""
+    code = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more to say
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
