@@ -35,15 +35,17 @@ Modes: ``held`` (frozen), ``linear`` (reflex only: the paper's reference eye),
 from __future__ import annotations
 
 import json
+import os
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from escher.atomic import atomic_writer
+from escher.errors import EscherError
 from escher.schemas.messages import JOINTS, Prototype
 
 from .network import Network
@@ -56,11 +58,27 @@ Control = Literal["position", "velocity"]
 SETTABLE = ("gain", "velocity_gain", "velocity_position_gain", "learning_rate", "momentum",
             "weight_decay", "delay_frames", "dominance_smoothing", "recentre_after_frames", "recentre_rate")
 
+OUT_SCALE = {"position": 0.5, "velocity": 5.0}  # the network's output scale, rad or rad/s
+# The learning loop's step: rate x reflex gain / (output scale x (1 - momentum)), the
+# weight change per pixel of error under a steady error. On the toy eye every setting up
+# to 1.2e-4 learned and every one from 1.8e-4 up diverged, whichever of rate, gain or
+# momentum made it (the defaults: 6e-5 in position, 9e-5 in velocity).
+MAX_LEARNING_STEP = 1.2e-4
+# |u_nn| beyond this many output scales (5 rad, 50 rad/s) is a diverged network.
+DIVERGED_OUTPUT = 10.0
+GOOD_EVERY = 30  # learning updates between snapshots of known-good weights
+
+
+class CheckpointError(EscherError, ValueError):
+    """A checkpoint cannot be used or written (unreadable, not finite, another controller's)."""
+
 
 class FelParams(BaseModel):
-    """A controller's parameters (defaults: see docs/ARCHITECTURE.md, "Controllers")."""
+    """A controller's parameters (defaults: see docs/ARCHITECTURE.md, "Controllers").
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    Strict: a run-time ``--set`` of ``"0.5"`` or ``true`` for a number is refused."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     joint: Literal["pan", "tilt", "vergence_left", "vergence_right"]
     control: Control = "position"
@@ -79,6 +97,22 @@ class FelParams(BaseModel):
     recentre_rate: float = Field(0.05, ge=0, le=1, description="share of the way back to rest per frame")
     efference_copy: bool = Field(True, description="feed the network the last two commands sent")
     seed: int = 0
+
+    def learning_step(self) -> float:
+        """Weight change per pixel of steady error (see :data:`MAX_LEARNING_STEP`)."""
+        gain = self.gain if self.control == "position" else self.velocity_position_gain
+        return self.learning_rate * gain / (OUT_SCALE[self.control] * (1.0 - self.momentum))
+
+    @model_validator(mode="after")
+    def _learning_converges(self) -> "FelParams":
+        step = self.learning_step()
+        if step > MAX_LEARNING_STEP * (1 + 1e-9):  # the bound itself passes, rounding aside
+            gain = "gain" if self.control == "position" else "velocity_position_gain"
+            raise ValueError(
+                f"learning_rate x {gain} / ({OUT_SCALE[self.control]} x (1 - momentum)) is {step:.3g}, "
+                f"above {MAX_LEARNING_STEP:g}, where the network diverges: lower learning_rate, "
+                f"{gain} or momentum")
+        return self
 
 
 @dataclass(frozen=True)
@@ -124,7 +158,7 @@ class FelController:
         self.params = params
         self.mode: str = self._check_mode(mode)
         rng = np.random.default_rng(params.seed)
-        out_scale = 0.5 if params.control == "position" else 5.0
+        out_scale = OUT_SCALE[params.control]
         in_scale = np.array([240.0, 240.0, 2000.0, 2000.0, 1.0, 5.0, out_scale, out_scale])
         self.net = Network(in_scale, out_scale, params.hidden, rng)
         self._history: deque[tuple[int, tuple | None]] = deque(maxlen=32)
@@ -134,6 +168,9 @@ class FelController:
         self._unseen = 0
         self.dominance = 0.0
         self.frames = 0
+        self.divergences = 0  # times the network diverged and went back to good weights
+        self._good = _copy(self.net.state())
+        self._good_at = 0
 
     @staticmethod
     def _check_mode(mode: str) -> str:
@@ -165,7 +202,8 @@ class FelController:
         p = self.params
         values: dict[str, float | int | bool | str] = {k: getattr(p, k) for k in SETTABLE}
         values.update(control=p.control, hidden=p.hidden, updates=self.net.updates,
-                      weight_norm=self.net.weight_norm(), dominance=self.dominance)
+                      weight_norm=self.net.weight_norm(), dominance=self.dominance,
+                      divergences=self.divergences)
         return values
 
     # ---- the step ---------------------------------------------------------------------
@@ -230,9 +268,16 @@ class FelController:
         u_nn, cache = (0.0, None)
         if self.mode in ("adaptive", "fixed"):
             u_nn, cache = self.net.forward(self._features(x))
+            if not abs(u_nn) <= DIVERGED_OUTPUT * self.net.out_scale:  # NaN too
+                self._diverged()
+                u_nn, cache = 0.0, None  # this frame gets the reflex alone
         learned = False
         if self.mode == "adaptive":
             learned = self._learn(x.frame, u_fb)
+            if learned and not _finite(self.net.state()):
+                self._diverged()
+            elif learned and self.net.updates - self._good_at >= GOOD_EVERY:
+                self._good, self._good_at = _copy(self.net.state()), self.net.updates
         u = u_fb + u_nn
         share = abs(u_nn) / (abs(u_fb) + abs(u_nn)) if (u_fb or u_nn) else 0.0
         a = self.params.dominance_smoothing
@@ -254,29 +299,113 @@ class FelController:
                 return True
         return False
 
+    def _diverged(self) -> None:
+        """Go back to the last known-good weights, without their momentum, and count it."""
+        good = dict(self._good)
+        for k in ("vW1", "vb1", "vw2", "vb2"):
+            good[k] = np.zeros_like(good[k])
+        self.net.load(good)
+        self._history.clear()  # its caches belong to the diverged weights
+        self.divergences += 1
+
     def _remember(self, frame: int, cache: tuple | None, u: float) -> None:
         self._history.append((frame, cache))
         self._sent.appendleft(u)
 
     # ---- checkpoints ------------------------------------------------------------------
     def save(self, path: Path) -> None:
-        """Write weights, momentum and settings atomically (a crash never leaves half a file)."""
-        meta = {"params": self.params.model_dump(), "mode": self.mode, "dominance": self.dominance}
-        with atomic_writer(Path(path)) as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **self.net.state())
+        """Write weights, momentum and settings atomically (a crash never leaves half a file).
 
-    def restore(self, path: Path) -> None:
-        """Load a checkpoint written by :meth:`save` for the same joint and network shape."""
-        with np.load(Path(path), allow_pickle=False) as data:
-            state = {k: data[k] for k in data.files}
+        The file it replaces is kept as :func:`last_good` (it was written by this method, so
+        it was finite). Non-finite weights are never written: :class:`CheckpointError`."""
+        path = Path(path)
+        state = self.net.state()
+        if not _finite(state) or not np.isfinite(self.dominance):
+            raise CheckpointError(f"not saving {path}: the network's weights are not finite")
+        meta = {"params": self.params.model_dump(), "mode": self.mode, "dominance": self.dominance}
+        if path.is_file():
+            os.replace(path, last_good(path))
+        with atomic_writer(path) as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **state)
+
+    def restore(self, path: Path) -> list[str]:
+        """Load the checkpoint at ``path``, or its last good copy if it is unusable.
+
+        An unusable file (unreadable, truncated, not finite, invalid settings) is renamed
+        ``<name>.corrupt`` and does not stop the controller: it goes on with the last good
+        copy, or with its initial weights if there is none. Returns one line for each file
+        set aside. A readable checkpoint of another joint or network shape raises
+        :class:`CheckpointError` (it is someone else's, and is left alone).
+        """
+        path = Path(path)
+        problems: list[str] = []
+        for candidate in (path, last_good(path)):
+            if not candidate.is_file():
+                continue
+            try:
+                saved, meta, state = _read(candidate)
+            except CheckpointError as exc:
+                aside = candidate.with_name(candidate.name + ".corrupt")
+                os.replace(candidate, aside)
+                problems.append(f"checkpoint {candidate} is unusable ({exc}); moved to {aside}")
+                continue
+            self._check_same(candidate, saved, state)
+            self.net.load(state)
+            self.params = saved.model_copy(update={"seed": self.params.seed})
+            self.mode = self._check_mode(meta["mode"]) if meta["mode"] != "playback" else "adaptive"
+            self.dominance = float(meta["dominance"])
+            self._good, self._good_at = _copy(self.net.state()), self.net.updates
+            if candidate != path:
+                problems.append(f"restored the last good copy {candidate} instead")
+            return problems
+        if problems:
+            problems.append("no usable checkpoint left: starting from initial weights "
+                            f"(delete {path.name}.corrupt once looked at)")
+        return problems
+
+    def _check_same(self, where: Path, saved: FelParams, state: dict[str, np.ndarray]) -> None:
+        if saved.joint != self.params.joint or saved.control != self.params.control:
+            raise CheckpointError(
+                f"checkpoint is for {saved.joint}/{saved.control} ({where}), this controller is "
+                f"{self.params.joint}/{self.params.control}: give another --checkpoint, or delete it")
+        if state["W1"].shape != self.net.W1.shape or state["in_scale"].shape != self.net.in_scale.shape:
+            raise CheckpointError(
+                f"checkpoint {where} holds a network of shape {state['W1'].shape}, this controller's "
+                f"is {self.net.W1.shape}: give another --checkpoint, or delete it")
+
+
+def last_good(path: Path) -> Path:
+    """Where :meth:`FelController.save` keeps the checkpoint it replaced."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.last-good{path.suffix}")
+
+
+_STATE_KEYS = ("in_scale", "out_scale", "W1", "b1", "w2", "b2", "vW1", "vb1", "vw2", "vb2", "updates")
+
+
+def _read(path: Path) -> tuple[FelParams, dict, dict[str, np.ndarray]]:
+    """A checkpoint's settings, meta and arrays; :class:`CheckpointError` if unusable."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            state = {k: np.asarray(data[k]) for k in data.files}
         meta = json.loads(str(state.pop("meta")))
         saved = FelParams.model_validate(meta["params"])
-        if saved.joint != self.params.joint or saved.control != self.params.control:
-            raise ValueError(
-                f"checkpoint is for {saved.joint}/{saved.control}, "
-                f"this controller is {self.params.joint}/{self.params.control}"
-            )
-        self.net.load(state)
-        self.params = saved.model_copy(update={"seed": self.params.seed})
-        self.mode = self._check_mode(meta["mode"]) if meta["mode"] != "playback" else "adaptive"
-        self.dominance = float(meta["dominance"])
+        missing = [k for k in _STATE_KEYS if k not in state]
+        dominance, mode = float(meta["dominance"]), meta["mode"]
+    except Exception as exc:  # numpy, zipfile, json and pydantic each raise their own
+        raise CheckpointError(f"{type(exc).__name__}: {str(exc)[:200]}") from exc
+    if missing:
+        raise CheckpointError(f"it lacks {missing}")
+    if mode not in MODES:
+        raise CheckpointError(f"its mode {mode!r} is none of {list(MODES)}")
+    if not _finite(state) or not np.isfinite(dominance):
+        raise CheckpointError("its weights are not finite")
+    return saved, meta, state
+
+
+def _finite(state: dict[str, np.ndarray]) -> bool:
+    return all(np.all(np.isfinite(np.asarray(v, float))) for v in state.values())
+
+
+def _copy(state: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {k: np.array(v, copy=True) for k, v in state.items()}

@@ -23,7 +23,7 @@ from escher.schemas.messages import (
     JOINTS, FelDiagnostics, JointCommand, JointState, Prototype, TargetObservation,
 )
 
-from .core import MODES, FelController, FelParams, Step
+from .core import MODES, CheckpointError, FelController, FelParams, Step
 from .signals import FrameGather
 
 
@@ -82,11 +82,13 @@ def checkpoint_path(args: argparse.Namespace, head: str) -> Path | None:
 def run(node: Node, args: argparse.Namespace) -> int:
     controller = FelController(params_from_args(args), mode=args.mode)
     path = checkpoint_path(args, node.head)
-    if path is not None and path.is_file():
-        controller.restore(path)
-        node.log.info("restored %s (%d updates, mode %s)", path, controller.net.updates, controller.mode)
-    elif path is not None:
-        node.log.info("no checkpoint at %s: starting from initial weights", path)
+    if path is not None:
+        for problem in controller.restore(path):  # a bad file is set aside, never a crash
+            node.log.error("%s", problem)
+        if controller.net.updates:
+            node.log.info("restored %s (%d updates, mode %s)", path, controller.net.updates, controller.mode)
+        else:
+            node.log.info("no checkpoint at %s: starting from initial weights", path)
     restored = controller.net.updates  # what a restart brought back (0: started afresh)
     controller.schedule(args.schedule)
     gather = FrameGather(args.joint)
@@ -121,13 +123,21 @@ def run(node: Node, args: argparse.Namespace) -> int:
         while not node.stopping:
             node.spin(timeout=max(0.05, args.checkpoint_every))
             if path is not None and time.monotonic() - last_save >= args.checkpoint_every:
-                controller.save(path)
+                _save(node, controller, path)
                 last_save = time.monotonic()
     finally:
-        if path is not None:
-            controller.save(path)
+        if path is not None and _save(node, controller, path):
             node.log.info("saved %s (%d updates)", path, controller.net.updates)
     return 0
+
+
+def _save(node: Node, controller: FelController, path: Path) -> bool:
+    try:
+        controller.save(path)
+        return True
+    except CheckpointError as exc:  # the file on disk stays as it was
+        node.log.error("%s", exc)
+        return False
 
 
 def _command(joint: str, t: float, step: Step, mode: str) -> JointCommand:

@@ -8,7 +8,9 @@ import pytest
 
 from escher.schemas.messages import Prototype
 from escher.services.fel import toyplant as tp
-from escher.services.fel.core import FelController, FelParams, JointInput
+from escher.services.fel.core import (
+    DIVERGED_OUTPUT, CheckpointError, FelController, FelParams, JointInput, last_good,
+)
 from escher.services.fel.network import Network
 
 
@@ -177,3 +179,98 @@ def test_unseen_target_holds_then_drifts_back_to_rest():
     assert c.step(JointInput(frame=6, t=0.2, seen=True, error=(5.0, 0.0), q=0.2)).kind == "position"
     held = FelController(FelParams(joint="pan", recentre_after_frames=1), mode="held")
     assert all(held.step(JointInput(frame=k, t=0, seen=False, q=0.4)).kind == "hold" for k in range(5))
+
+
+# ---- checkpoints that cannot be trusted, and divergence ---------------------------------
+def _trained(frames: int = 300, **params) -> FelController:
+    c = FelController(FelParams(joint="vergence_left", **params), mode="adaptive")
+    tp.run(c, tp.smooth(3), frames)
+    return c
+
+
+def test_a_corrupt_checkpoint_is_set_aside_and_its_last_good_copy_restored(tmp_path):
+    a = _trained()
+    path = tmp_path / "fel.npz"
+    a.save(path)
+    good_updates = a.net.updates
+    tp.run(a, tp.smooth(4), 60)
+    a.save(path)  # the first save becomes the last good copy
+    assert last_good(path).is_file() and a.net.updates > good_updates
+    path.write_bytes(path.read_bytes()[:200])  # truncated, as by a full disk
+    b = FelController(FelParams(joint="vergence_left"), mode="linear")
+    problems = b.restore(path)
+    assert b.net.updates == good_updates and b.mode == "adaptive"
+    assert str(path) in problems[0] and "unusable" in problems[0]
+    assert (tmp_path / "fel.npz.corrupt").is_file() and not path.exists()
+    b.save(path)  # the next save does not rotate the corrupt file over the good copy
+    assert FelController(FelParams(joint="vergence_left")).restore(path) == []
+
+
+def test_a_checkpoint_that_is_not_even_a_file_of_weights_starts_afresh(tmp_path):
+    path = tmp_path / "fel.npz"
+    path.write_bytes(b"not a checkpoint")
+    c = FelController(FelParams(joint="vergence_left"))
+    problems = c.restore(path)
+    assert c.net.updates == 0 and len(problems) == 2 and "initial weights" in problems[-1]
+
+
+def test_non_finite_weights_are_never_saved_and_refused_on_load(tmp_path):
+    a = _trained()
+    path = tmp_path / "fel.npz"
+    a.save(path)
+    before = path.read_bytes()
+    a.net.w2 = a.net.w2.copy()
+    a.net.w2[3] = np.nan
+    with pytest.raises(CheckpointError, match="not finite"):
+        a.save(path)
+    assert path.read_bytes() == before  # the file on disk stays as it was
+    # A NaN checkpoint written by something else is set aside on load.
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["W1"] = arrays["W1"].copy()
+    arrays["W1"][0, 0] = np.inf
+    with path.open("wb") as f:
+        np.savez(f, **arrays)
+    c = FelController(FelParams(joint="vergence_left"))
+    problems = c.restore(path)
+    assert c.net.updates == 0 and "not finite" in problems[0]
+    assert np.isfinite(c.net.weight_norm())
+
+
+def test_settings_whose_learning_step_diverges_are_refused():
+    # The settings, each within its own bound: together they blew the weights up.
+    with pytest.raises(ValueError, match="diverges"):
+        FelParams(joint="pan", learning_rate=10, momentum=0.999, gain=1)
+    c = FelController(FelParams(joint="pan"))
+    with pytest.raises(ValueError, match="diverges"):
+        c.update_params({"learning_rate": 0.5})
+    assert c.params.learning_rate == 0.02
+    c.update_params({"learning_rate": 0.04})  # twice the default: still converges
+    with pytest.raises(ValueError):
+        c.update_params({"learning_rate": "0.03"})  # strict: a string is not a number
+
+
+def test_a_diverging_network_falls_back_to_good_weights_and_counts_it():
+    # Settings past the bound (constructed without validation) blow the network up on the
+    # toy eye; every command stays finite and bounded, and each blow-up is counted.
+    params = FelParams.model_construct(**{**FelParams(joint="vergence_right").model_dump(),
+                                          "learning_rate": 10.0, "momentum": 0.999, "gain": 1.0})
+    c = FelController(params, mode="adaptive")
+    nets: list[float] = []
+    original = c.step
+
+    def step(x):
+        s = original(x)
+        nets.append(s.u_nn)
+        return s
+
+    c.step = step
+    tp.run(c, tp.jumps(0), 600)
+    assert c.divergences >= 1 and c.config()["divergences"] == c.divergences
+    assert all(abs(u) <= DIVERGED_OUTPUT * c.net.out_scale for u in nets)
+    assert np.isfinite(c.net.weight_norm())
+
+
+def test_the_default_settings_never_diverge():
+    c = _trained(1800)
+    assert c.divergences == 0

@@ -106,3 +106,28 @@ def test_flags_reach_the_controller_parameters(tmp_path):
     params = fel_service.params_from_args(args)
     assert params.efference_copy is False and params.weight_decay == 1e-3
     assert args.schedule == [(0, "held"), (30, "adaptive")]
+
+
+def test_a_corrupt_checkpoint_does_not_stop_the_controller(tmp_path, caplog):
+    """It logs one line naming the file, sets it aside and answers from its last good copy."""
+    args = args_for("pan", tmp_path, mode="adaptive")
+    path = tmp_path / "pan.npz"
+    from escher.services.fel.core import FelController, FelParams, last_good
+    good = FelController(FelParams(joint="pan"))
+    good.net.updates = 7  # recognisable
+    good.save(last_good(path))
+    path.write_bytes(b"PK\x03\x04 half a zip")
+    net = MemoryBus()
+    node = Node("fel-pan", "h", net.attach())
+    plant = net.attach()
+    thread = threading.Thread(target=fel_service.run, args=(node, args))
+    thread.start()
+    try:
+        assert wait_for_token(plant, "escher/h/alive/fel-pan", timeout=10)
+        assert query_config(plant, "h", "fel-pan").params["restored_updates"] == 7
+    finally:
+        node.request_stop()
+        thread.join(5)
+    lines = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert any(str(path) in line and "unusable" in line for line in lines), lines
+    assert (tmp_path / "pan.npz.corrupt").is_file() and path.is_file()
