@@ -39,22 +39,42 @@ ConfigGetter = Callable[[], tuple[str | None, dict[str, Scalar]]]
 ConfigSetter = Callable[[str | None, dict[str, Scalar]], None]
 
 
-class _RateLimitedLog:
-    """Log a warning per key at most once per ``interval`` seconds, saying how many were hidden."""
+# Per-key bookkeeping is bounded: a sender that invents keys (a wildcard subscription
+# hears every key under it) must not grow a node's memory, its log or its config reply.
+MAX_KEYS = 256  # distinct keys counted one by one; the rest share OTHER_KEYS
+OTHER_KEYS = "<other keys>"
+MAX_WARNINGS_PER_S = 10  # rate-limited log lines per second, all keys together
 
-    def __init__(self, logger: logging.Logger, interval: float = 1.0) -> None:
-        self._log, self._interval = logger, interval
+
+def bucket(counter: Counter[str], key: str, cap: int = MAX_KEYS) -> str:
+    """``key`` if ``counter`` counts it or has room for it, else :data:`OTHER_KEYS`."""
+    return key if key in counter or len(counter) < cap else OTHER_KEYS
+
+
+class _RateLimitedLog:
+    """Log a warning per key at most once per ``interval`` seconds, and at most ``limit``
+    per interval in all, saying how many were hidden."""
+
+    def __init__(self, logger: logging.Logger, interval: float = 1.0,
+                 limit: int = MAX_WARNINGS_PER_S) -> None:
+        self._log, self._interval, self._limit = logger, interval, limit
         self._last: dict[str, float] = {}
         self._hidden: Counter[str] = Counter()
+        self._window, self._in_window = -1e9, 0
         self._lock = threading.Lock()
 
     def warn(self, key: str, message: str) -> None:
         now = time.monotonic()
         with self._lock:
-            if now - self._last.get(key, -1e9) < self._interval:
+            if now - self._window >= self._interval:
+                self._window, self._in_window = now, 0
+                self._last = {k: t for k, t in self._last.items() if now - t < self._interval}
+            key = key if key in self._last else bucket(self._hidden, key)
+            if now - self._last.get(key, -1e9) < self._interval or self._in_window >= self._limit:
                 self._hidden[key] += 1
                 return
             self._last[key] = now
+            self._in_window += 1
             hidden = self._hidden.pop(key, 0)
         suffix = f" ({hidden} more since the last report)" if hidden else ""
         self._log.warning("dropped payload on %s: %s%s", key, message, suffix)
@@ -186,7 +206,7 @@ class Node:
                 self._drop(key, mismatch)
                 return
             with self._stats_lock:
-                self.stats.received[key] += 1
+                self.stats.received[bucket(self.stats.received, key)] += 1
             if slot is None:
                 self._inbox.put(_Delivery(handler, message, key))
                 return
@@ -197,7 +217,7 @@ class Node:
 
     def _drop(self, key: str, reason: str) -> None:
         with self._stats_lock:
-            self.stats.dropped[key] += 1
+            self.stats.dropped[bucket(self.stats.dropped, key)] += 1
         self._warn.warn(key, reason)
 
     # ------------------------------------------------------------------ config

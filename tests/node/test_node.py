@@ -156,3 +156,41 @@ def test_bad_names_rejected():
         Node("a/b", "h", MemoryBus())
     with pytest.raises(ValueError):
         Node("x", "**", MemoryBus())
+
+
+def test_per_key_counts_and_drop_warnings_stay_bounded_under_invented_keys(caplog):
+    """A sender that invents keys under a wildcard subscription grows neither the counts,
+    the config reply nor the log without bound: past MAX_KEYS keys share one bucket."""
+    import time
+
+    from escher.node import MAX_KEYS, MAX_WARNINGS_PER_S, OTHER_KEYS
+
+    net = MemoryBus()
+    node = Node("sink", "h", net)
+    node.subscribe("joint/*/command", JointCommand, lambda m: None)
+    node.subscribe("flood/**", JointCommand, lambda m: None)
+    node.serve_config(lambda: (None, {}), lambda mode, params: None)
+    sender = net.attach()
+    n = 3 * MAX_KEYS
+    started = time.monotonic()
+    with caplog.at_level("WARNING", logger="escher.sink"):
+        for i in range(n):
+            sender.put(f"escher/h/flood/k{i}", b"junk")
+            sender.put(f"escher/h/flood/ok/k{i}", codec.encode(command(i)))
+    elapsed = time.monotonic() - started
+    while node.spin_once(0):
+        pass
+    dropped, received = node.stats.dropped, node.stats.received
+    assert len(dropped) == MAX_KEYS + 1 and dropped[OTHER_KEYS] == n - MAX_KEYS
+    assert sum(dropped.values()) == n and sum(received.values()) == n
+    assert len(received) == MAX_KEYS + 1
+    warnings = [r for r in caplog.records if "dropped payload" in r.getMessage()]
+    assert 1 <= len(warnings) <= MAX_WARNINGS_PER_S * (2 + int(elapsed))
+    spinner = threading.Thread(target=node.spin)
+    spinner.start()
+    try:
+        reply = query_config(sender, "h", "sink")
+    finally:
+        node.request_stop()
+        spinner.join(5)
+    assert len(reply.dropped) == MAX_KEYS + 1 and len(codec.encode(reply)) < 40_000
