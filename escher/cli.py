@@ -7,8 +7,9 @@ argument gets one line saying what was expected (exit code 2), never a traceback
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -132,16 +133,30 @@ def cmd_snapshot(args: argparse.Namespace) -> int:
     return 0
 
 
+_NUMBERLIKE = re.compile(r"[+-]?(\d[\d.eE+-]*|Infinity|NaN|inf|nan|infinity)")
+
+
 def _parse_assignment(text: str) -> tuple[str, object]:
+    """``NAME=VALUE``: VALUE is a JSON number, true/false, a JSON string or a bare word
+    (a string). Numbers must be finite and of at most 20 digits, as on the wire."""
     name, sep, raw = text.partition("=")
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    from escher.errors import DecodeError
+    from escher.schemas.codec import MAX_INT_DIGITS, strict_json
+
     try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
+        value = strict_json(raw.encode())
+    except DecodeError:
+        if _NUMBERLIKE.fullmatch(raw.strip()):
+            raise argparse.ArgumentTypeError(
+                f"{name}: expected a finite number (of at most {MAX_INT_DIGITS} digits), got {raw[:40]!r}"
+            ) from None
         value = raw  # a bare word is a string
+    if isinstance(value, float) and not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{name}: expected a finite number, got {raw[:40]!r}")
     if not isinstance(value, (int, float, bool, str)):
-        raise argparse.ArgumentTypeError(f"{name}: expected a number, true/false or a string, got {raw!r}")
+        raise argparse.ArgumentTypeError(f"{name}: expected a number, true/false or a string, got {raw[:40]!r}")
     return name, value
 
 

@@ -44,14 +44,38 @@ def _split(payload: bytes) -> tuple[bytes, bytes | None]:
     return payload[8 : 8 + n], payload[8 + n :]
 
 
-def _json(head: bytes) -> object:
-    """Parse the JSON part; every way it can fail is a :class:`DecodeError`.
+MAX_INT_DIGITS = 20  # an integer's digits (with its sign): every escher integer fits in 19
+
+
+def _object(pairs: list[tuple[str, object]]) -> dict[str, object]:
+    obj = dict(pairs)
+    if len(obj) != len(pairs):
+        seen: set[str] = set()
+        twice = next(k for k, _ in pairs if k in seen or seen.add(k))
+        raise DecodeError(f"not JSON: the key {twice[:50]!r} appears twice in an object")
+    return obj
+
+
+def _integer(text: str) -> int:
+    if len(text) > MAX_INT_DIGITS:
+        raise DecodeError(f"not JSON: an integer of {len(text)} digits (at most {MAX_INT_DIGITS})")
+    return int(text)
+
+
+def _constant(name: str) -> float:
+    raise DecodeError(f"not JSON: {name} is not a JSON number")
+
+
+def strict_json(head: bytes) -> object:
+    """Parse the JSON part strictly; every way it can fail is a :class:`DecodeError`.
 
     Besides malformed text, that is invalid UTF-8, nesting too deep for the parser
-    (``RecursionError``) and integers longer than Python converts (``ValueError``).
+    (``RecursionError``), a key twice in one object (which value would count?),
+    ``NaN`` and ``Infinity`` (not JSON), and integers longer than any escher field holds
+    (refused before they are converted: a 4000-digit one costs real CPU).
     """
     try:
-        return json.loads(head)
+        return json.loads(head, object_pairs_hook=_object, parse_int=_integer, parse_constant=_constant)
     except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         raise DecodeError(f"not JSON: {str(exc)[:200]}") from exc
 
@@ -72,7 +96,7 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M]) -> M:
     if (blob is not None) != (cls in BINARY):
         kind = "a binary envelope" if blob is not None else "plain JSON"
         raise DecodeError(f"expected {cls.SCHEMA}, got {kind}")
-    data = _json(head)
+    data = strict_json(head)
     if not isinstance(data, dict):
         raise DecodeError(f"expected a JSON object, got {type(data).__name__}")
     if blob is not None:
@@ -86,7 +110,7 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M]) -> M:
 def schema_of(payload: bytes | bytearray | memoryview) -> str:
     """The schema name a payload claims (without validating the rest)."""
     head, _ = _split(bytes(payload))
-    data = _json(head)
+    data = strict_json(head)
     if not isinstance(data, dict) or not isinstance(data.get("schema"), str):
         raise DecodeError("payload names no schema")
     return data["schema"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
 from escher.schemas.base import Message
 
@@ -36,14 +36,19 @@ MAX_COMMAND = 1e6  # rad or rad/s: commands (the plant clips them to each joint'
 MAX_DISTANCE = 1e9  # m
 MAX_MAGNITUDE = 1e12  # anything else (norms, rates, quantisation errors)
 
-Time = Field(ge=0.0, le=MAX_TIME, description="simulated (or capture) time, s")
-FrameIndex = Field(ge=0, description="frame index this message belongs to")
-Angle = Annotated[float, Field(ge=-MAX_ANGLE, le=MAX_ANGLE)]
-Pixel = Annotated[float, Field(ge=-MAX_PIXELS, le=MAX_PIXELS)]
-Flow = Annotated[float, Field(ge=-MAX_FLOW, le=MAX_FLOW)]
-Command = Annotated[float, Field(ge=-MAX_COMMAND, le=MAX_COMMAND)]
-Metres = Annotated[float, Field(ge=-MAX_DISTANCE, le=MAX_DISTANCE)]
-Degrees = Annotated[float, Field(ge=-360.0, le=360.0)]
+MAX_FRAME = 2**63 - 1  # frames: what a signed 64-bit integer holds
+
+# The numbers are strict: a float takes a JSON number (an integer too), never a string
+# ("1.5") or a boolean (true); a frame index takes an integer only. The tuples around
+# them stay lax, because JSON has no tuples: they come as lists.
+Time = Field(ge=0.0, le=MAX_TIME, strict=True, description="simulated (or capture) time, s")
+FrameIndex = Field(ge=0, le=MAX_FRAME, strict=True, description="frame index this message belongs to")
+Angle = Annotated[float, Strict(), Field(ge=-MAX_ANGLE, le=MAX_ANGLE)]
+Pixel = Annotated[float, Strict(), Field(ge=-MAX_PIXELS, le=MAX_PIXELS)]
+Flow = Annotated[float, Strict(), Field(ge=-MAX_FLOW, le=MAX_FLOW)]
+Command = Annotated[float, Strict(), Field(ge=-MAX_COMMAND, le=MAX_COMMAND)]
+Metres = Annotated[float, Strict(), Field(ge=-MAX_DISTANCE, le=MAX_DISTANCE)]
+Degrees = Annotated[float, Strict(), Field(ge=-360.0, le=360.0)]
 Vec2 = tuple[Pixel, Pixel]
 FlowVec = tuple[Flow, Flow]
 

@@ -72,7 +72,7 @@ def test_non_finite_floats_rejected(bad):
         JointCommand(t=0.0, frame=0, joint="pan", kind="position", value=bad)
     payload = json.dumps({"schema": "escher.JointCommand", "version": 1, "t": 0.0, "frame": 0,
                           "joint": "pan", "kind": "position", "value": "NaN" if math.isnan(bad) else str(bad)})
-    with pytest.raises(DecodeError, match="finite"):
+    with pytest.raises(DecodeError, match="valid number"):  # strict: a string is no number
         codec.decode(payload.encode(), JointCommand)
     raw = b'{"schema":"escher.Clock","version":1,"t":NaN,"frame":0,"clock":"lockstep","period":0.03,"wall":0}'
     with pytest.raises(DecodeError):
@@ -158,3 +158,36 @@ def test_key_layout():
         keys.head_prefix("a/b")
     with pytest.raises(ValueError):
         keys.head_prefix("*")
+
+
+_COMMAND = {"schema": "escher.JointCommand", "version": 1, "t": 0.5, "frame": 3, "joint": "pan",
+            "kind": "position", "value": 0.1}
+
+
+@pytest.mark.parametrize("change, text", [
+    ({"value": "1.5"}, None),            # a string is not a float
+    ({"t": "0.5"}, None),
+    ({"value": True}, None),             # nor is a boolean
+    ({"frame": True}, None),
+    ({"frame": 3.0}, None),              # a frame index is an integer
+    ({"frame": 2**63}, None),            # past MAX_FRAME
+    (None, '{"schema":"escher.JointCommand","version":1,"t":0.5,"frame":3,"joint":"pan",'
+           '"kind":"position","value":0.1,"value":50.0}'),  # a key twice
+    (None, '{"schema":"escher.JointCommand","version":1,"t":0.5,"frame":' + "9" * 4000 +
+           ',"joint":"pan","kind":"position"}'),
+    (None, '{"schema":"escher.JointCommand","version":1,"t":Infinity,"frame":3,"joint":"pan",'
+           '"kind":"position"}'),
+], ids=["string-float", "string-time", "bool-float", "bool-frame", "float-frame", "huge-frame",
+        "duplicate-key", "4000-digit-frame", "infinity"])
+def test_decoding_is_strict(change, text):
+    payload = (text or json.dumps({**_COMMAND, **change})).encode()
+    with pytest.raises(DecodeError):
+        codec.decode(payload, JointCommand)
+
+
+def test_strict_decoding_still_takes_integers_as_floats_and_lists_as_tuples():
+    message = codec.decode(json.dumps({**_COMMAND, "t": 1, "value": 0}).encode(), JointCommand)
+    assert message.t == 1.0 and isinstance(message.value, float)
+    obs = codec.decode(b'{"schema":"escher.TargetObservation","version":1,"t":0,"frame":0,"eye":"left",'
+                       b'"seen":true,"centroid":[10,20.5],"error":[-229.5,-219]}', TargetObservation)
+    assert obs.centroid == (10.0, 20.5)
