@@ -3,7 +3,7 @@
 # moving smoothly); add `--profile record` to record everything to recordings/.
 #
 #   ESCHER_PORT   router port (default 7447)      ESCHER_HEAD   head name (default head)
-#   ESCHER_CLOCK  realtime | lockstep             ESCHER_MODE   FEL mode (default adaptive)
+#   ESCHER_CLOCK  realtime | lockstep             ESCHER_FEL_MODE  FEL mode (default adaptive)
 #   ESCHER_STIMULUS  smooth_light | fixed_light
 name: escher-head
 
@@ -58,25 +58,25 @@ services:
 
   fel-pan:
     <<: *service
-    command: escher run fel --joint pan --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint pan --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-pan
 
   fel-tilt:
     <<: *service
-    command: escher run fel --joint tilt --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint tilt --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-tilt
 
   fel-vergence-left:
     <<: *service
-    command: escher run fel --joint vergence_left --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint vergence_left --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_left
 
   fel-vergence-right:
     <<: *service
-    command: escher run fel --joint vergence_right --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint vergence_right --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_right
 

@@ -12,7 +12,7 @@
 #
 #   ESCHER_SECRETS  folder written by `escher certs` (required)
 #   ESCHER_PORT     router port (default 7447)      ESCHER_HEAD   head name (default head)
-#   ESCHER_CLOCK    realtime | lockstep             ESCHER_MODE   FEL mode (default adaptive)
+#   ESCHER_CLOCK    realtime | lockstep             ESCHER_FEL_MODE  FEL mode (default adaptive)
 #   ESCHER_STIMULUS smooth_light | fixed_light
 name: escher-secure
 
@@ -66,7 +66,7 @@ services:
 
   fel-pan:
     <<: *service
-    command: escher run fel --joint pan --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint pan --mode ${ESCHER_FEL_MODE:-adaptive}
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-pan.json5
@@ -75,7 +75,7 @@ services:
 
   fel-tilt:
     <<: *service
-    command: escher run fel --joint tilt --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint tilt --mode ${ESCHER_FEL_MODE:-adaptive}
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-tilt.json5
@@ -84,7 +84,7 @@ services:
 
   fel-vergence-left:
     <<: *service
-    command: escher run fel --joint vergence_left --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint vergence_left --mode ${ESCHER_FEL_MODE:-adaptive}
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-vergence_left.json5
@@ -93,7 +93,7 @@ services:
 
   fel-vergence-right:
     <<: *service
-    command: escher run fel --joint vergence_right --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint vergence_right --mode ${ESCHER_FEL_MODE:-adaptive}
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-vergence_right.json5

@@ -12,7 +12,7 @@
 # Without --host, the whole stack runs on one machine (the router then on loopback).
 #
 #   ESCHER_ROUTER  router endpoint (set by --router)  ESCHER_HEAD   head name (default head)
-#   ESCHER_CLOCK   realtime | lockstep                ESCHER_MODE   FEL mode (default adaptive)
+#   ESCHER_CLOCK   realtime | lockstep                ESCHER_FEL_MODE  FEL mode (default adaptive)
 #   ESCHER_STIMULUS  smooth_light | fixed_light       ESCHER_SEED   scenario seed (default 0)
 #   ESCHER_FRAMES  plant stops after this many frames (default: runs until stopped)
 #   ESCHER_RECORDING  recorder output (profile record; default ../recordings/two-hosts.mcap)
@@ -101,7 +101,7 @@ services:
     environment:
       <<: *environment
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/fel-pan.json5}
-    command: escher run fel --joint pan --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint pan --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       host: workstation
       liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-pan
@@ -111,7 +111,7 @@ services:
     environment:
       <<: *environment
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/fel-tilt.json5}
-    command: escher run fel --joint tilt --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint tilt --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       host: workstation
       liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-tilt
@@ -121,7 +121,7 @@ services:
     environment:
       <<: *environment
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/fel-vergence_left.json5}
-    command: escher run fel --joint vergence_left --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint vergence_left --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       host: workstation
       liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_left
@@ -131,7 +131,7 @@ services:
     environment:
       <<: *environment
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS:+${ESCHER_SECRETS}/fel-vergence_right.json5}
-    command: escher run fel --joint vergence_right --mode ${ESCHER_MODE:-adaptive}
+    command: escher run fel --joint vergence_right --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       host: workstation
       liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_right

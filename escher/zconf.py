@@ -9,8 +9,13 @@ Environment variables (read by :meth:`ZenohSettings.from_env`, overridden by CLI
 
 ``ESCHER_CONNECT``   comma-separated endpoints to connect to (``tcp/127.0.0.1:7447``)
 ``ESCHER_LISTEN``    comma-separated endpoints to listen on
-``ESCHER_MODE``      ``client`` (default), ``peer`` or ``router``
+``ESCHER_ZENOH_MODE``  ``client`` (default), ``peer`` or ``router``
 ``ESCHER_ZENOH_CONFIG``  a Zenoh JSON5 config file, applied first (TLS, auth, ACL live there)
+
+``ESCHER_MODE`` is refused: it once set the session mode, while the stack files used it
+for the controllers' mode (now ``ESCHER_FEL_MODE``), so ``ESCHER_MODE=held`` broke every
+session and ``peer`` changed both. A peer, like a router, listens on loopback only unless
+``--listen``/``ESCHER_LISTEN`` or a config file says otherwise.
 """
 
 from __future__ import annotations
@@ -26,6 +31,11 @@ from escher.errors import ConfigError
 
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+PEER_LISTEN = "tcp/127.0.0.1:0"  # a peer's default: loopback, any free port
+RETIRED_MODE = (
+    "ESCHER_MODE is no longer read: set ESCHER_ZENOH_MODE (client, peer or router) for the "
+    "Zenoh session, and ESCHER_FEL_MODE (held, linear, adaptive, fixed) for the controllers' "
+    "mode in the stack files; then unset ESCHER_MODE")
 
 Mode = Literal["client", "peer", "router"]
 
@@ -69,7 +79,9 @@ class ZenohSettings(BaseModel):
         env = dict(os.environ if env is None else env)
         values: dict[str, object] = {}
         if "ESCHER_MODE" in env:
-            values["mode"] = env["ESCHER_MODE"]
+            raise ConfigError(RETIRED_MODE)
+        if "ESCHER_ZENOH_MODE" in env:
+            values["mode"] = env["ESCHER_ZENOH_MODE"]
         if "ESCHER_CONNECT" in env:
             values["connect"] = _split(env["ESCHER_CONNECT"])
         if "ESCHER_LISTEN" in env:
@@ -108,10 +120,11 @@ class ZenohSettings(BaseModel):
             entries["connect/retry"] = {
                 "period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2,
             }
-        if self.listen or (self.mode == "router" and self.config_file is None):
-            # A router listens on every interface unless told otherwise: default to loopback
-            # (a config file's own listen endpoints stand unless --listen is given).
-            entries["listen/endpoints"] = list(self.listen) or [DEFAULT_ENDPOINT]
+        if self.listen or (self.mode != "client" and self.config_file is None):
+            # A router or peer listens on every interface unless told otherwise: default to
+            # loopback (a config file's own listen endpoints stand unless --listen is given).
+            default = DEFAULT_ENDPOINT if self.mode == "router" else PEER_LISTEN
+            entries["listen/endpoints"] = list(self.listen) or [default]
         if self.mode == "router":
             entries["adminspace/enabled"] = True
         entries.update(self.extra)

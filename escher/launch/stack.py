@@ -322,6 +322,17 @@ def _describe(exc: ValidationError, service: str | None) -> str:
     return f"{where}{loc}: {first['msg']} (got {first.get('input')!r})"
 
 
+def _refuse_retired_mode(path: Path, text: str, env: Mapping[str, str]) -> None:
+    """ESCHER_MODE meant both the controllers' mode here and the Zenoh session mode."""
+    from escher.zconf import RETIRED_MODE
+
+    if "ESCHER_MODE" in env:
+        raise StackError(RETIRED_MODE)
+    if re.search(r"\$\{?ESCHER_MODE\b", text):
+        raise StackError(f"{path} uses ESCHER_MODE, which also set the Zenoh session mode: "
+                         "name the controllers' mode ESCHER_FEL_MODE, as deploy/head.yaml does")
+
+
 def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
                project: str | None = None, host: str | None = None) -> Stack:
     """Read, interpolate and validate a stack file; every problem is a :class:`StackError`.
@@ -333,7 +344,8 @@ def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
     path = Path(path).resolve()
     environ = dict(os.environ if environ is None else environ)
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        raw = yaml.safe_load(text)
     except OSError as exc:
         raise StackError(f"cannot read stack file {path}: {exc.strerror}") from exc
     except yaml.YAMLError as exc:
@@ -346,6 +358,7 @@ def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
                              f"{', '.join(TOP_LEVEL_USED + TOP_LEVEL_IGNORED)} and x-*")
     dotenv = path.parent / ".env"
     env = {**(read_env_file(dotenv) if dotenv.is_file() else {}), **environ}
+    _refuse_retired_mode(path, text, env)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UnsetVariableWarning)
         data = interpolate_tree(raw, env)
