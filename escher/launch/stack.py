@@ -322,6 +322,11 @@ def _describe(exc: ValidationError, service: str | None) -> str:
     return f"{where}{loc}: {first['msg']} (got {first.get('input')!r})"
 
 
+# Compose's service-name characters, starting with a letter or digit: a name is also a log
+# file's name in the state folder, so it must not be able to climb out of it.
+SERVICE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+
+
 def _refuse_retired_mode(path: Path, text: str, env: Mapping[str, str]) -> None:
     """ESCHER_MODE meant both the controllers' mode here and the Zenoh session mode."""
     from escher.zconf import RETIRED_MODE
@@ -368,6 +373,9 @@ def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
         raise StackError(f"{path}: 'services' must be a non-empty mapping of name -> service")
     services: dict[str, Service] = {}
     for name, body in services_raw.items():
+        if not SERVICE_NAME.fullmatch(str(name)):
+            raise StackError(f"{path}: service name {str(name)[:60]!r} is not valid: letters, digits, "
+                             "'.', '_' and '-', starting with a letter or digit (it names a log file)")
         try:
             services[str(name)] = Service.model_validate(_normalise_service(str(name), body))
         except ValidationError as exc:

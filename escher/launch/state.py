@@ -17,6 +17,8 @@ from typing import Literal
 
 from pydantic import BaseModel, Field
 
+from escher.errors import StackError
+
 ServiceState = Literal["created", "starting", "running", "healthy", "exited", "failed",
                        "restarting", "stopping"]
 LauncherStatus = Literal["starting", "running", "stopping", "stopped"]
@@ -55,6 +57,10 @@ class StatePaths:
         self.launcher_log = root / "launcher.log"
 
     def service_log(self, service: str) -> Path:
+        from escher.launch.stack import SERVICE_NAME
+
+        if not SERVICE_NAME.fullmatch(service):  # load_stack refuses such names first
+            raise StackError(f"service name {service[:60]!r} cannot name a log file")
         return self.log_dir / f"{service}.log"
 
     def read(self) -> StackState | None:

@@ -12,6 +12,9 @@ from launch_support import StackRun, wait_for
     ("services:\n  a: {command: x}\nnetwork: {}\n", "unknown top-level key 'network'"),
     ("services:\n  a: {command: x, depends_on: [a]}\n", "cycle: a -> a"),
     ("services: {a: {command: '${X:?set X}'}}\n", "variable X is required: set X"),
+    # A service name is its log file's name: it must not climb out of the state folder.
+    ("services:\n  ../../../escaped: {command: 'true'}\n", "service name '../../../escaped' is not valid"),
+    ("services:\n  /tmp/x: {command: 'true'}\n", "service name '/tmp/x' is not valid"),
 ])
 def test_bad_stack_file_is_one_line_and_exit_2(run: StackRun, text: str, message: str) -> None:
     file = run.write(text)

@@ -118,3 +118,14 @@ def test_missing_file(tmp_path: Path) -> None:
                                                 ("1.5s", 1.5), ("1h", 3600.0)])
 def test_durations(value: object, seconds: float) -> None:
     assert parse_duration(value) == seconds
+
+
+def test_a_log_file_name_never_leaves_the_state_folder(tmp_path: Path) -> None:
+    from escher.errors import StackError
+    from escher.launch.state import StatePaths
+
+    paths = StatePaths(tmp_path)
+    assert paths.service_log("fel-pan") == tmp_path / "logs" / "fel-pan.log"
+    for name in ("../x", "a/b", "..", "", "/etc/x"):
+        with pytest.raises(StackError):
+            paths.service_log(name)
