@@ -232,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "(X.509 v3), a user/password dictionary, the router's Zenoh config with "
                        "its access-control policy, and one client config per identity, into a "
                        "new folder DIR.")
-    p.add_argument("dir", metavar="DIR", help="a new (or empty) folder, outside the repository")
+    p.add_argument("dir", metavar="DIR", help="a new (or empty) folder, outside any git work tree")
     p.add_argument("--host", action="append", metavar="NAME",
                    help="a name or address clients dial the router by, besides localhost and "
                    "127.0.0.1 (repeatable)")

@@ -142,6 +142,15 @@ def _certificate(subject: str, key, issuer_name, issuer_key, *, ca: bool,
     return builder.sign(issuer_key or key, hashes.SHA256()), name
 
 
+def git_work_tree(folder: Path) -> Path | None:
+    """The git work tree ``folder`` would be in (a ``.git`` folder or file above it), if any."""
+    here = Path(folder).resolve()
+    for place in (here, *here.parents):
+        if (place / ".git").exists():
+            return place
+    return None
+
+
 def make(folder: Path, hosts: list[str], identities: tuple[str, ...] = IDENTITIES,
          listen: str | None = None) -> Material:
     """Write a secure deployment's material into ``folder`` (which must not exist yet).
@@ -158,6 +167,10 @@ def make(folder: Path, hosts: list[str], identities: tuple[str, ...] = IDENTITIE
     if folder.exists() and any(folder.iterdir()):
         raise ConfigError(f"{folder} exists and is not empty: give a new folder "
                           "(certificates and passwords are never overwritten)")
+    tree = git_work_tree(folder)
+    if tree is not None:
+        raise ConfigError(f"{folder} is inside the git work tree {tree}: private keys and passwords "
+                          "there are one 'git add' from being published; give a folder outside it")
     folder.mkdir(parents=True, exist_ok=True)
     folder.chmod(0o700)
     for host in hosts:

@@ -124,6 +124,17 @@ def test_escher_certs_writes_v3_certificates_and_private_secrets(tmp_path: Path)
     assert "not empty" in again.stderr and len(again.stderr.strip().splitlines()) == 1
 
 
+def test_escher_certs_refuses_a_folder_inside_a_git_work_tree(tmp_path: Path) -> None:
+    repo = tmp_path / "repo"
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)
+    for target in (repo / "secrets", repo / "deep" / "er"):
+        done = subprocess.run(escher_command("certs", str(target)), capture_output=True, text=True)
+        assert done.returncode == 2 and "Traceback" not in done.stderr
+        assert f"inside the git work tree {repo}" in done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1
+        assert not target.exists()  # nothing written, not even the folder
+
+
 def test_acl_policy_names_every_other_identity() -> None:
     policy = security.acl()
     subjects = {s["id"]: set(s["usernames"]) for s in policy["subjects"]}
