@@ -4,7 +4,9 @@ A :class:`Child` is one *generation* of a service (a restart makes a new one). S
 is ``subprocess.Popen`` (fork + exec, never a bare fork of this Zenoh-using process) with
 ``start_new_session=True``, so the child leads its own process group: the launcher stops
 the whole group, grandchildren included, and Ctrl-C at the terminal reaches only the
-launcher, which then stops the children in order.
+launcher, which then stops the children in order. A descendant that left the group with
+``setsid`` is found through its parents and stopped with it; one whose parents have all
+exited (a daemon's double fork) is out of reach.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from escher.launch.output import LogMux
-from escher.launch.state import group_alive, signal_group, wait_groups_gone
+from escher.launch.state import group_alive, signal_group, stray_groups, wait_groups_gone
 
 
 @dataclass(frozen=True)
@@ -72,17 +74,22 @@ class Child:
     def stop(self, sig: int, grace: float, forced: Callable[[], bool] = lambda: False) -> None:
         """Send ``sig`` to the process group; SIGKILL the group if anything is left after
         ``grace`` seconds (or as soon as ``forced()``), then wait for it to empty."""
+        strays = stray_groups(self.pid)  # descendants that left the group with setsid
+        groups = [self.pid, *strays]
         if self.running or group_alive(self.pid):
             signal_group(self.pid, sig)
+        for group in strays:
+            signal_group(group, sig)
         deadline = time.monotonic() + grace
         while time.monotonic() < deadline and not forced():
             if self.done.wait(min(0.1, max(0.0, deadline - time.monotonic()))) \
-                    and not group_alive(self.pid):
+                    and not any(group_alive(g) for g in groups):
                 break
-        if self.running or group_alive(self.pid):
-            signal_group(self.pid, signal.SIGKILL)
+        for group in groups:
+            if (group == self.pid and self.running) or group_alive(group):
+                signal_group(group, signal.SIGKILL)
         self.done.wait(2.0)
-        wait_groups_gone([self.pid], 2.0)
+        wait_groups_gone(groups, 2.0)
 
     def join_output(self, timeout: float) -> None:
         """Wait for the output pump to see EOF (the group has closed the pipe)."""

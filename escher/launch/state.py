@@ -119,6 +119,41 @@ def group_members(pgid: int) -> list[int]:
     return members
 
 
+def _processes() -> dict[int, tuple[int, int]]:
+    """Every live process's (parent pid, process group id), from Linux ``/proc``."""
+    table = {}
+    for entry in Path("/proc").iterdir() if Path("/proc").is_dir() else []:
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text(errors="replace").rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != "Z":
+            table[int(entry.name)] = (int(fields[1]), int(fields[2]))
+    return table
+
+
+def stray_groups(pgid: int) -> list[int]:
+    """Process groups, other than ``pgid``, of the descendants of ``pgid``'s members: a
+    grandchild that called ``setsid`` has left the group, and a group signal misses it.
+    (One whose parent has exited too is the init process's child then, and is not found.)"""
+    table = _processes()
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _) in table.items():
+        children.setdefault(ppid, []).append(pid)
+    todo = [pid for pid, (_, group) in table.items() if group == pgid]
+    seen, strays = set(todo), set()
+    while todo:
+        for child in children.get(todo.pop(), []):
+            if child not in seen:
+                seen.add(child)
+                todo.append(child)
+                strays.add(table[child][1])
+    own = os.getpgrp()
+    return sorted(g for g in strays if g not in (pgid, own) and g > 1)
+
+
 def signal_group(pgid: int, sig: int) -> None:
     """Send ``sig`` to a process group, ignoring one that has already gone."""
     try:
@@ -169,7 +204,9 @@ def wait_groups_gone(pgids: list[int], timeout: float) -> list[int]:
 
 
 def terminate_groups(pgids: list[int], grace: float) -> list[int]:
-    """SIGTERM each group, SIGKILL what is left after ``grace``; return groups that survived."""
+    """SIGTERM each group (and the groups its members' descendants made with ``setsid``),
+    SIGKILL what is left after ``grace``; return groups that survived."""
+    pgids = sorted({*pgids, *(g for pgid in pgids for g in stray_groups(pgid))})
     for pgid in pgids:
         signal_group(pgid, signal.SIGTERM)
     alive = wait_groups_gone(pgids, grace)

@@ -59,3 +59,23 @@ def test_second_up_of_a_running_project_is_refused(run: StackRun) -> None:
     assert run.escher("up", "-d", str(file)).returncode == 0
     again = run.escher("up", "-d", str(file))
     assert again.returncode == 2 and "is already up" in again.stderr
+
+
+SETSID = """
+services:
+  escapee:
+    command: sh -c 'setsid sleep 300 & echo $$! > ${WORK}/setsid; wait'
+    stop_grace_period: 300ms
+"""
+
+
+def test_down_stops_a_grandchild_that_left_the_group_with_setsid(run: StackRun) -> None:
+    file = run.write(SETSID)
+    assert run.escher("up", "-d", str(file)).returncode == 0
+    wait_for(lambda: run.lines("setsid"), what="the setsid pid file")
+    escapee = int(run.lines("setsid")[0])
+    service = int(run.ps(file)["escapee"]["pid"])
+    assert pid_alive(escapee) and os.getpgid(escapee) != os.getpgid(service)  # it did leave
+    down = run.escher("down", str(file))
+    assert down.returncode == 0, down.stdout + down.stderr
+    assert not pid_alive(escapee)
