@@ -323,22 +323,29 @@ class FelController:
         if not _finite(state) or not np.isfinite(self.dominance):
             raise CheckpointError(f"not saving {path}: the network's weights are not finite")
         meta = {"params": self.params.model_dump(), "mode": self.mode, "dominance": self.dominance}
-        if path.is_file():
-            os.replace(path, last_good(path))
+        if path.is_file():  # a hard link, renamed into place: ``path`` itself never goes away
+            keep = last_good(path)
+            link = keep.with_name(f".{keep.name}.{os.getpid()}.tmp")
+            link.unlink(missing_ok=True)
+            os.link(path, link)
+            os.replace(link, keep)
         with atomic_writer(path) as f:
             np.savez(f, meta=np.array(json.dumps(meta)), **state)
 
     def restore(self, path: Path) -> list[str]:
         """Load the checkpoint at ``path``, or its last good copy if it is unusable.
 
-        An unusable file (unreadable, truncated, not finite, invalid settings) is renamed
-        ``<name>.corrupt`` and does not stop the controller: it goes on with the last good
-        copy, or with its initial weights if there is none. Returns one line for each file
-        set aside. A readable checkpoint of another joint or network shape raises
-        :class:`CheckpointError` (it is someone else's, and is left alone).
+        No file at ``path`` means a fresh start (deleting the checkpoint is how one asks
+        for it). An unusable file (unreadable, truncated, not finite, invalid settings) is
+        renamed ``<name>.corrupt`` and does not stop the controller: it goes on with the
+        last good copy, or with its initial weights if that is unusable too. Returns one
+        line for each file set aside. A readable checkpoint of another joint or network
+        shape raises :class:`CheckpointError` (it is someone else's, and is left alone).
         """
         path = Path(path)
         problems: list[str] = []
+        if not path.is_file():
+            return problems
         for candidate in (path, last_good(path)):
             if not candidate.is_file():
                 continue

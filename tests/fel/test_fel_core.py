@@ -204,6 +204,9 @@ def test_a_corrupt_checkpoint_is_set_aside_and_its_last_good_copy_restored(tmp_p
     assert (tmp_path / "fel.npz.corrupt").is_file() and not path.exists()
     b.save(path)  # the next save does not rotate the corrupt file over the good copy
     assert FelController(FelParams(joint="vergence_left")).restore(path) == []
+    path.unlink()  # deleting the checkpoint still means: start afresh
+    fresh = FelController(FelParams(joint="vergence_left"))
+    assert fresh.restore(path) == [] and fresh.net.updates == 0
 
 
 def test_a_checkpoint_that_is_not_even_a_file_of_weights_starts_afresh(tmp_path):

@@ -12,6 +12,7 @@ from escher.schemas.messages import (
     ConfigRequest, FelDiagnostics, JointCommand, JointReading, JointState, TargetObservation,
 )
 from escher.services.fel import service as fel_service
+from escher.services.fel.core import FelController, FelParams, last_good
 
 from escher_support import wait_for_token
 
@@ -112,7 +113,6 @@ def test_a_corrupt_checkpoint_does_not_stop_the_controller(tmp_path, caplog):
     """It logs one line naming the file, sets it aside and answers from its last good copy."""
     args = args_for("pan", tmp_path, mode="adaptive")
     path = tmp_path / "pan.npz"
-    from escher.services.fel.core import FelController, FelParams, last_good
     good = FelController(FelParams(joint="pan"))
     good.net.updates = 7  # recognisable
     good.save(last_good(path))
