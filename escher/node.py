@@ -42,12 +42,15 @@ ConfigSetter = Callable[[str | None, dict[str, Scalar]], None]
 # Per-key bookkeeping is bounded: a sender that invents keys (a wildcard subscription
 # hears every key under it) must not grow a node's memory, its log or its config reply.
 MAX_KEYS = 256  # distinct keys counted one by one; the rest share OTHER_KEYS
+MAX_KEY_CHARS = 256  # a longer key is counted under OTHER_KEYS too
 OTHER_KEYS = "<other keys>"
 MAX_WARNINGS_PER_S = 10  # rate-limited log lines per second, all keys together
 
 
 def bucket(counter: Counter[str], key: str, cap: int = MAX_KEYS) -> str:
     """``key`` if ``counter`` counts it or has room for it, else :data:`OTHER_KEYS`."""
+    if len(key) > MAX_KEY_CHARS:
+        return OTHER_KEYS
     return key if key in counter or len(counter) < cap else OTHER_KEYS
 
 

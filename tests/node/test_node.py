@@ -174,7 +174,8 @@ def test_per_key_counts_and_drop_warnings_stay_bounded_under_invented_keys(caplo
     n = 3 * MAX_KEYS
     started = time.monotonic()
     with caplog.at_level("WARNING", logger="escher.sink"):
-        for i in range(n):
+        sender.put("escher/h/flood/" + "x" * 100_000, b"junk")  # one very long key first
+        for i in range(n - 1):
             sender.put(f"escher/h/flood/k{i}", b"junk")
             sender.put(f"escher/h/flood/ok/k{i}", codec.encode(command(i)))
     elapsed = time.monotonic() - started
@@ -182,7 +183,7 @@ def test_per_key_counts_and_drop_warnings_stay_bounded_under_invented_keys(caplo
         pass
     dropped, received = node.stats.dropped, node.stats.received
     assert len(dropped) == MAX_KEYS + 1 and dropped[OTHER_KEYS] == n - MAX_KEYS
-    assert sum(dropped.values()) == n and sum(received.values()) == n
+    assert sum(dropped.values()) == n and sum(received.values()) == n - 1
     assert len(received) == MAX_KEYS + 1
     warnings = [r for r in caplog.records if "dropped payload" in r.getMessage()]
     assert 1 <= len(warnings) <= MAX_WARNINGS_PER_S * (2 + int(elapsed))
