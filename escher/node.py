@@ -51,7 +51,8 @@ def bucket(counter: Counter[str], key: str, cap: int = MAX_KEYS) -> str:
     """``key`` if ``counter`` counts it or has room for it, else :data:`OTHER_KEYS`."""
     if len(key) > MAX_KEY_CHARS:
         return OTHER_KEYS
-    return key if key in counter or len(counter) < cap else OTHER_KEYS
+    named = len(counter) - (OTHER_KEYS in counter)
+    return key if key in counter or named < cap else OTHER_KEYS
 
 
 class _RateLimitedLog:
