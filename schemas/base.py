@@ -27,6 +27,7 @@ class Message(BaseModel):
         allow_inf_nan=False,
         frozen=True,
         populate_by_name=True,
+        strict=True,  # no "1.5" for a float, no 1 for a bool; tuples opt out (JSON has lists)
     )
 
     SCHEMA: ClassVar[str] = ""

@@ -36,27 +36,29 @@ MAX_COMMAND = 1e6  # rad or rad/s: commands (the plant clips them to each joint'
 MAX_DISTANCE = 1e9  # m
 MAX_MAGNITUDE = 1e12  # anything else (norms, rates, quantisation errors)
 
-MAX_FRAME = 2**63 - 1  # frames: what a signed 64-bit integer holds
 
-# The numbers are strict: a float takes a JSON number (an integer too), never a string
-# ("1.5") or a boolean (true); a frame index takes an integer only. The tuples around
-# them stay lax, because JSON has no tuples: they come as lists.
+# Messages are strict (``strict=True`` in their config): a float takes a JSON number (an
+# integer too), never a string ("1.5") or a boolean (true); an integer or a boolean only
+# itself. The tuples opt out (``Lax``), because JSON has no tuples: they come as lists;
+# their items stay strict.
 Time = Field(ge=0.0, le=MAX_TIME, strict=True, description="simulated (or capture) time, s")
-FrameIndex = Field(ge=0, le=MAX_FRAME, strict=True, description="frame index this message belongs to")
+# (The codec refuses integers of more than 20 digits before they are converted.)
+FrameIndex = Field(ge=0, strict=True, description="frame index this message belongs to")
 Angle = Annotated[float, Strict(), Field(ge=-MAX_ANGLE, le=MAX_ANGLE)]
 Pixel = Annotated[float, Strict(), Field(ge=-MAX_PIXELS, le=MAX_PIXELS)]
 Flow = Annotated[float, Strict(), Field(ge=-MAX_FLOW, le=MAX_FLOW)]
 Command = Annotated[float, Strict(), Field(ge=-MAX_COMMAND, le=MAX_COMMAND)]
 Metres = Annotated[float, Strict(), Field(ge=-MAX_DISTANCE, le=MAX_DISTANCE)]
 Degrees = Annotated[float, Strict(), Field(ge=-360.0, le=360.0)]
-Vec2 = tuple[Pixel, Pixel]
-FlowVec = tuple[Flow, Flow]
+Lax = Field(strict=False)
+Vec2 = Annotated[tuple[Pixel, Pixel], Lax]
+FlowVec = Annotated[tuple[Flow, Flow], Lax]
 
 
 class _Part(BaseModel):
     """A strict, finite sub-record of a message (it carries no schema of its own)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True, strict=True)
 
 
 class Clock(Message):
@@ -156,7 +158,7 @@ class GroundTruth(Message):
     t: float = Time
     frame: int = FrameIndex
     present: bool = Field(description="a target is in the world")
-    position: tuple[Metres, Metres, Metres] | None = Field(None, description="target, world frame, m")
+    position: Annotated[tuple[Metres, Metres, Metres], Lax] | None = Field(None, description="target, world frame, m")
     label: str | None = Field(None, description="the stimulus's hidden label (scorer only)")
     eyes: dict[EyeName, EyeTruth] = Field(default_factory=dict)
     joints: dict[JointName, Angle] = Field(default_factory=dict, description="true angles, rad")
@@ -178,7 +180,7 @@ class TargetObservation(Message):
     ego_flow: FlowVec = Field((0.0, 0.0), description="self-motion flow at the centre, px/s")
     features: int = Field(0, ge=0, description="flow features tracked")
     inlier_ratio: float = Field(0.0, ge=0.0, le=1.0)
-    error_deg: tuple[Degrees, Degrees] | None = Field(None, description="error in degrees: display and scoring only")
+    error_deg: Annotated[tuple[Degrees, Degrees], Lax] | None = Field(None, description="error in degrees: display and scoring only")
 
     @model_validator(mode="after")
     def _seen_has_centroid(self) -> "TargetObservation":
@@ -231,7 +233,7 @@ class Category(Message):
     t: float = Time
     frame: int = FrameIndex
     gesture: int = Field(ge=0, description="index of the gesture since the memory started")
-    winner: tuple[int, int] = Field(description="best-matching unit (row, column)")
+    winner: Annotated[tuple[int, int], Lax] = Field(description="best-matching unit (row, column)")
     class_id: int | None = Field(None, description="emergent class, None if unassigned")
     membership: float = Field(ge=0.0, le=1.0, description="k-NN membership probability")
     quantisation_error: float = Field(ge=0.0, le=MAX_MAGNITUDE)

@@ -170,7 +170,7 @@ _COMMAND = {"schema": "escher.JointCommand", "version": 1, "t": 0.5, "frame": 3,
     ({"value": True}, None),             # nor is a boolean
     ({"frame": True}, None),
     ({"frame": 3.0}, None),              # a frame index is an integer
-    ({"frame": 2**63}, None),            # past MAX_FRAME
+    ({"frame": 10**20}, None),           # 21 digits: past MAX_INT_DIGITS
     (None, '{"schema":"escher.JointCommand","version":1,"t":0.5,"frame":3,"joint":"pan",'
            '"kind":"position","value":0.1,"value":50.0}'),  # a key twice
     (None, '{"schema":"escher.JointCommand","version":1,"t":0.5,"frame":' + "9" * 4000 +
@@ -191,3 +191,14 @@ def test_strict_decoding_still_takes_integers_as_floats_and_lists_as_tuples():
     obs = codec.decode(b'{"schema":"escher.TargetObservation","version":1,"t":0,"frame":0,"eye":"left",'
                        b'"seen":true,"centroid":[10,20.5],"error":[-229.5,-219]}', TargetObservation)
     assert obs.centroid == (10.0, 20.5)
+
+
+@pytest.mark.parametrize("field, value", [
+    ("seen", 1), ("seen", "true"), ("features", True), ("features", 3.0), ("inlier_ratio", "0.5"),
+    ("inlier_ratio", False),
+])
+def test_every_field_is_strict_not_only_the_bounded_numbers(field, value):
+    data = {"schema": "escher.TargetObservation", "version": 1, "t": 0, "frame": 0, "eye": "left",
+            "seen": False, field: value}
+    with pytest.raises(DecodeError):
+        codec.decode(json.dumps(data).encode(), TargetObservation)
