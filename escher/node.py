@@ -9,9 +9,10 @@ Threading: bus callbacks only decode, validate and enqueue; every handler and ev
 config change runs on the thread that calls :meth:`Node.spin` (the service's main
 thread), so a core never needs a lock. A payload that fails validation, or whose eye
 or joint is not the one its key names, is dropped, counted per key, and logged at most
-once a second per key with the reason; a handler that raises :class:`ValueError` or
-:class:`escher.errors.EscherError` on a message is counted the same way and the node
-goes on.
+once a second per key (and :data:`MAX_WARNINGS_PER_S` lines a second in all) with the
+reason; counts keep :data:`MAX_KEYS` keys, the rest share one bucket. A handler that
+raises :class:`ValueError` or :class:`escher.errors.EscherError` on a message is counted
+the same way and the node goes on.
 """
 
 from __future__ import annotations
