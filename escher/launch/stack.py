@@ -322,6 +322,22 @@ def _describe(exc: ValidationError, service: str | None) -> str:
     return f"{where}{loc}: {first['msg']} (got {first.get('input')!r})"
 
 
+# Compose's service-name characters, starting with a letter or digit: a name is also a log
+# file's name in the state folder, so it must not be able to climb out of it.
+SERVICE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+
+
+def _refuse_retired_mode(path: Path, text: str, env: Mapping[str, str]) -> None:
+    """ESCHER_MODE meant both the controllers' mode here and the Zenoh session mode."""
+    from escher.zconf import RETIRED_MODE
+
+    if "ESCHER_MODE" in env:
+        raise StackError(RETIRED_MODE)
+    if re.search(r"\$\{?ESCHER_MODE\b", text):
+        raise StackError(f"{path} uses ESCHER_MODE, which also set the Zenoh session mode: "
+                         "name the controllers' mode ESCHER_FEL_MODE, as deploy/head.yaml does")
+
+
 def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
                project: str | None = None, host: str | None = None) -> Stack:
     """Read, interpolate and validate a stack file; every problem is a :class:`StackError`.
@@ -333,7 +349,8 @@ def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
     path = Path(path).resolve()
     environ = dict(os.environ if environ is None else environ)
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        raw = yaml.safe_load(text)
     except OSError as exc:
         raise StackError(f"cannot read stack file {path}: {exc.strerror}") from exc
     except yaml.YAMLError as exc:
@@ -346,6 +363,7 @@ def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
                              f"{', '.join(TOP_LEVEL_USED + TOP_LEVEL_IGNORED)} and x-*")
     dotenv = path.parent / ".env"
     env = {**(read_env_file(dotenv) if dotenv.is_file() else {}), **environ}
+    _refuse_retired_mode(path, text, env)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UnsetVariableWarning)
         data = interpolate_tree(raw, env)
@@ -355,6 +373,9 @@ def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
         raise StackError(f"{path}: 'services' must be a non-empty mapping of name -> service")
     services: dict[str, Service] = {}
     for name, body in services_raw.items():
+        if not SERVICE_NAME.fullmatch(str(name)):
+            raise StackError(f"{path}: service name {str(name)[:60]!r} is not valid: letters, digits, "
+                             "'.', '_' and '-', starting with a letter or digit (it names a log file)")
         try:
             services[str(name)] = Service.model_validate(_normalise_service(str(name), body))
         except ValidationError as exc:
