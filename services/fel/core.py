@@ -27,6 +27,11 @@ When nothing has been seen for ``recentre_after_frames`` frames (2 s by default)
 joint drifts back towards its rest angle: an innate looking-around that lets a head
 whose target left the field (or that turned to a limit) find it again.
 
+Two inverse models (``learner``): ``paper``, the paper's three-layer arctan network
+above, and ``radial`` (:mod:`.radial`), a population code of the image error whose
+output is zero at zero error, credited only once the joint has reached the command
+being judged (no efference copy in its input). Both learn from the reflex alone.
+
 Modes: ``held`` (frozen), ``linear`` (reflex only: the paper's reference eye),
 ``adaptive`` (reflex + network, learning), ``fixed`` (reflex + network, no learning),
 ``playback`` (a memory prototype plays through the joint; learning is gated).
@@ -49,10 +54,13 @@ from escher.errors import EscherError
 from escher.schemas.messages import JOINTS, Prototype
 
 from .network import Network
+from .radial import RadialLearner
 
 Mode = Literal["held", "linear", "adaptive", "fixed", "playback"]
 MODES: tuple[str, ...] = ("held", "linear", "adaptive", "fixed", "playback")
 Control = Literal["position", "velocity"]
+Learner = Literal["paper", "radial"]
+LEARNERS: tuple[str, ...] = ("paper", "radial")
 
 # Settable at run time through the config queryable; the rest is fixed at start.
 SETTABLE = ("gain", "velocity_gain", "velocity_position_gain", "learning_rate", "momentum",
@@ -99,12 +107,25 @@ class FelParams(BaseModel):
         60, ge=0, description="target unseen this long: drift back towards rest (0 = never)")
     recentre_rate: float = Field(0.05, ge=0, le=1, description="share of the way back to rest per frame")
     efference_copy: bool = Field(True, description="feed the network the last two commands sent")
+    learner: Learner = Field(
+        "paper", description="the inverse model: the paper's arctan network (paper) or a population "
+                             "code of the image error with completion-gated credit (radial)")
+    radial_rate: float = Field(5.0, gt=0, le=20, description="radial: share of u_fb moved per update")
+    completion_tol_deg: float = Field(
+        0.25, gt=0, le=10, description="radial: credit a command only once the joint is this close to it")
     seed: int = 0
 
     def learning_step(self) -> float:
         """Weight change per pixel of steady error (see :data:`MAX_LEARNING_STEP`)."""
         gain = self.gain if self.control == "position" else self.velocity_position_gain
         return self.learning_rate * gain / (OUT_SCALE[self.control] * (1.0 - self.momentum))
+
+    @model_validator(mode="after")
+    def _radial_is_position_only(self) -> "FelParams":
+        if self.learner == "radial" and self.control != "position":
+            raise ValueError("the radial learner drives position commands only; use learner 'paper' "
+                             "for velocity control")
+        return self
 
     @model_validator(mode="after")
     def _learning_converges(self) -> "FelParams":
@@ -163,8 +184,14 @@ class FelController:
         rng = np.random.default_rng(params.seed)
         out_scale = OUT_SCALE[params.control]
         in_scale = np.array([240.0, 240.0, 2000.0, 2000.0, 1.0, 5.0, out_scale, out_scale])
-        self.net = Network(in_scale, out_scale, params.hidden, rng)
-        self._history: deque[tuple[int, tuple | None]] = deque(maxlen=32)
+        self.net: Network | RadialLearner
+        if params.learner == "radial":
+            self.net = RadialLearner(params.sign, params.radial_rate)
+        else:
+            self.net = Network(in_scale, out_scale, params.hidden, rng)
+        self.out_scale = out_scale
+        # (frame, what the learner needs to credit that frame's output, the command sent)
+        self._history: deque[tuple[int, tuple | None, float]] = deque(maxlen=32)
         self._sent: deque[float] = deque([0.0, 0.0], maxlen=2)  # efference copy, newest first
         self._playback: _Playback | None = None
         self._schedule: list[tuple[int, str]] = []
@@ -204,7 +231,7 @@ class FelController:
     def config(self) -> dict[str, float | int | bool | str]:
         p = self.params
         values: dict[str, float | int | bool | str] = {k: getattr(p, k) for k in SETTABLE}
-        values.update(control=p.control, hidden=p.hidden, updates=self.net.updates,
+        values.update(control=p.control, learner=p.learner, hidden=p.hidden, updates=self.net.updates,
                       weight_norm=self.net.weight_norm(), dominance=self.dominance,
                       divergences=self.divergences)
         return values
@@ -255,11 +282,11 @@ class FelController:
         if self.mode == "playback":
             played = self._playback_step(x)
             if played is not None:
-                self._remember(x.frame, None, played.u_nn)
+                self._remember(x.frame, None, played.u_nn, x.q + played.u_nn)
                 return played
         self._unseen = 0 if x.seen else self._unseen + 1
         if self.mode == "held" or not x.seen:
-            self._remember(x.frame, None, 0.0)
+            self._remember(x.frame, None, 0.0, x.q)
             p = self.params
             if self.mode != "held" and p.recentre_after_frames and self._unseen > p.recentre_after_frames:
                 # Nothing seen for a while: an innate drift back towards rest, so a head
@@ -269,36 +296,66 @@ class FelController:
             return Step(x.frame, "hold", 0.0, 0.0, 0.0, 0.0, self.dominance, False)
         signal, u_fb = self.reflex(x)
         u_nn, cache = (0.0, None)
+        # The radial learner learns from this frame before it acts on it: its updates are
+        # large (a share of u_fb each), and acting on weights one update old made its
+        # next command repeat the stale under-reach and get credited for it again, which
+        # drove the first step into overshoot on the toy eye. The paper's network acts
+        # first, as it always has.
+        learn_first = isinstance(self.net, RadialLearner)
+        learned = self._learn_step(x, u_fb) if learn_first else False
         if self.mode in ("adaptive", "fixed"):
-            u_nn, cache = self.net.forward(self._features(x))
-            if not abs(u_nn) <= DIVERGED_OUTPUT * self.net.out_scale:  # NaN too
+            u_nn, cache = self._forward(x)
+            if not abs(u_nn) <= DIVERGED_OUTPUT * self.out_scale:  # NaN too
                 self._diverged()
                 u_nn, cache = 0.0, None  # this frame gets the reflex alone
-        learned = False
-        if self.mode == "adaptive":
-            learned = self._learn(x.frame, u_fb)
-            if learned and not _finite(self.net.state()):
-                self._diverged()
-            elif learned and self.net.updates - self._good_at >= GOOD_EVERY:
-                self._good, self._good_at = _copy(self.net.state()), self.net.updates
+        if not learn_first:
+            learned = self._learn_step(x, u_fb)
         u = u_fb + u_nn
         share = abs(u_nn) / (abs(u_fb) + abs(u_nn)) if (u_fb or u_nn) else 0.0
         a = self.params.dominance_smoothing
         self.dominance = (1 - a) * self.dominance + a * share
-        self._remember(x.frame, cache, u)
+        self._remember(x.frame, cache, u, x.q + u)
         if self.params.control == "position":
             return Step(x.frame, "position", x.q + u, signal, u_fb, u_nn, self.dominance, learned)
         return Step(x.frame, "velocity", u, signal, u_fb, u_nn, self.dominance, learned)
 
-    def _learn(self, frame: int, u_fb: float) -> bool:
-        """Credit ``u_fb`` to the network output of ``delay_frames`` frames ago."""
-        target = frame - self.params.delay_frames
-        for past_frame, cache in self._history:
+    def _learn_step(self, x: JointInput, u_fb: float) -> bool:
+        """Learn from frame ``x`` if adaptive; keep known-good weights, fall back if diverged."""
+        if self.mode != "adaptive":
+            return False
+        learned = self._learn(x, u_fb)
+        if learned and not _finite(self.net.state()):
+            self._diverged()
+        elif learned and self.net.updates - self._good_at >= GOOD_EVERY:
+            self._good, self._good_at = _copy(self.net.state()), self.net.updates
+        return learned
+
+    def _forward(self, x: JointInput) -> tuple[float, tuple]:
+        if isinstance(self.net, RadialLearner):
+            axis = 0 if x.horizontal else 1
+            return self.net.forward(x.error[axis], float(np.hypot(*x.error)))
+        return self.net.forward(self._features(x))
+
+    def _learn(self, x: JointInput, u_fb: float) -> bool:
+        """Credit ``u_fb`` to the network output of ``delay_frames`` frames ago.
+
+        The paper's learner credits it always. The radial learner credits it only if the
+        joint has reached the command that output produced (its own efference copy against
+        its own encoder; no model): when the speed limit kept the joint from getting there,
+        the reflex's "too little" is the motor's, not the network's, and crediting it drove
+        the first-step gain into overshoot on the toy eye."""
+        target = x.frame - self.params.delay_frames
+        for past_frame, cache, sent in self._history:
             if past_frame == target:
                 if cache is None:
                     return False
                 p = self.params
-                self.net.learn(cache, u_fb, p.learning_rate, p.momentum, p.weight_decay)
+                if isinstance(self.net, RadialLearner):
+                    if abs(x.q - sent) > np.radians(p.completion_tol_deg):
+                        return False
+                    self.net.learn(cache, u_fb)
+                else:
+                    self.net.learn(cache, u_fb, p.learning_rate, p.momentum, p.weight_decay)
                 return True
         return False
 
@@ -306,13 +363,14 @@ class FelController:
         """Go back to the last known-good weights, without their momentum, and count it."""
         good = dict(self._good)
         for k in ("vW1", "vb1", "vw2", "vb2"):
-            good[k] = np.zeros_like(good[k])
+            if k in good:
+                good[k] = np.zeros_like(good[k])
         self.net.load(good)
         self._history.clear()  # its caches belong to the diverged weights
         self.divergences += 1
 
-    def _remember(self, frame: int, cache: tuple | None, u: float) -> None:
-        self._history.append((frame, cache))
+    def _remember(self, frame: int, cache: tuple | None, u: float, sent: float) -> None:
+        self._history.append((frame, cache, sent))
         self._sent.appendleft(u)
 
     # ---- checkpoints ------------------------------------------------------------------
@@ -378,6 +436,15 @@ class FelController:
             raise CheckpointError(
                 f"checkpoint is for {saved.joint}/{saved.control} ({where}), this controller is "
                 f"{self.params.joint}/{self.params.control}: give another --checkpoint, or delete it")
+        if saved.learner != self.params.learner:
+            raise CheckpointError(
+                f"checkpoint {where} holds the {saved.learner!r} learner, this controller runs "
+                f"{self.params.learner!r}: give another --checkpoint, or delete it")
+        if isinstance(self.net, RadialLearner):
+            if state["radial_w"].shape != self.net.w.shape:
+                raise CheckpointError(f"checkpoint {where} holds another radial code than this controller's")
+            return
+        assert isinstance(self.net, Network)
         if state["W1"].shape != self.net.W1.shape or state["in_scale"].shape != self.net.in_scale.shape:
             raise CheckpointError(
                 f"checkpoint {where} holds a network of shape {state['W1'].shape}, this controller's "
@@ -391,6 +458,7 @@ def last_good(path: Path) -> Path:
 
 
 _STATE_KEYS = ("in_scale", "out_scale", "W1", "b1", "w2", "b2", "vW1", "vb1", "vw2", "vb2", "updates")
+_RADIAL_KEYS = ("radial_w", "radial_centres", "updates")
 
 
 def _read(path: Path) -> tuple[FelParams, dict, dict[str, np.ndarray]]:
@@ -400,7 +468,7 @@ def _read(path: Path) -> tuple[FelParams, dict, dict[str, np.ndarray]]:
             state = {k: np.asarray(data[k]) for k in data.files}
         meta = json.loads(str(state.pop("meta")))
         saved = FelParams.model_validate(meta["params"])
-        missing = [k for k in _STATE_KEYS if k not in state]
+        missing = [k for k in (_RADIAL_KEYS if saved.learner == "radial" else _STATE_KEYS) if k not in state]
         dominance, mode = float(meta["dominance"]), meta["mode"]
     except Exception as exc:  # numpy, zipfile, json and pydantic each raise their own
         raise CheckpointError(f"{type(exc).__name__}: {str(exc)[:200]}") from exc

@@ -23,7 +23,7 @@ from escher.schemas.messages import (
     JOINTS, FelDiagnostics, JointCommand, JointState, Prototype, TargetObservation,
 )
 
-from .core import MODES, CheckpointError, FelController, FelParams, Step
+from .core import LEARNERS, MODES, CheckpointError, FelController, FelParams, Step
 from .signals import FrameGather
 
 
@@ -41,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="mode changes at given frames, e.g. adaptive@600 (freeze, then release)")
     parser.add_argument("--efference-copy", action=argparse.BooleanOptionalAction, default=None,
                         help="feed the network its last two commands (default on)")
+    parser.add_argument("--learner", choices=LEARNERS,
+                        help="inverse model: the paper's network (paper, default) or a population "
+                             "code with completion-gated credit (radial; position control only)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", metavar="FILE",
                         help="weights file (default .escher/checkpoints/<head>/fel-<joint>.npz; 'none' disables)")
@@ -65,7 +68,8 @@ def service_name(args: argparse.Namespace) -> str:
 
 def params_from_args(args: argparse.Namespace) -> FelParams:
     values: dict[str, object] = {"joint": args.joint, "control": args.control, "seed": args.seed}
-    for name in ("gain", "learning_rate", "hidden", "weight_decay", "delay_frames", "efference_copy"):
+    for name in ("gain", "learning_rate", "hidden", "weight_decay", "delay_frames", "efference_copy",
+                 "learner"):
         if getattr(args, name) is not None:
             values[name] = getattr(args, name)
     return FelParams(**values)

@@ -75,10 +75,13 @@ class ToyEye:
 
 
 def run(controller: FelController, target: Callable[[float], float], frames: int,
-        eye: ToyEye | None = None, targets: list[float] | None = None) -> np.ndarray:
+        eye: ToyEye | None = None, targets: list[float] | None = None,
+        first_gains: list[float] | None = None) -> np.ndarray:
     """Close the loop for ``frames`` frames; returns each frame's pixel error (NaN if unseen).
 
-    ``targets``, if given, receives the target's azimuth at every frame.
+    ``targets``, if given, receives the target's azimuth at every frame; ``first_gains``,
+    at every jump of the target, the first command's displacement over the rotation needed
+    (1: the first step is exact).
     """
     eye = eye or ToyEye()
     errors = np.full(frames, np.nan)
@@ -92,6 +95,9 @@ def run(controller: FelController, target: Callable[[float], float], frames: int
             errors[k] = e
         step = controller.step(JointInput(frame=k, t=eye.t, seen=seen, error=(e, 0.0),
                                           q=eye.q, qdot=eye.qdot))
+        if first_gains is not None and k > 0 and tgt != target(eye.t - 1 / eye.fps) \
+                and step.kind == "position" and abs(tgt - eye.q) > 1e-6:
+            first_gains.append((step.value - eye.q) / (tgt - eye.q))
         eye.submit(step.kind, step.value)
         eye.advance()
     return errors

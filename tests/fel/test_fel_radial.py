@@ -1,0 +1,87 @@
+"""The radial learner on the one-joint toy eye: it converges to the exact first step and
+stays there, acquires at the physical floor, and never moves at zero error (no Zenoh)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import toyplant as tp
+
+from escher.services.experiment.score import floor_frames
+from escher.services.fel.core import FelController, FelParams, JointInput
+from escher.services.fel.radial import RadialLearner
+
+JUMP_FRAMES = 30  # toyplant.jumps holds each target 1 s
+
+
+def jumps_run(learner: str, seed: int, jumps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, FelController]:
+    ctl = FelController(FelParams(joint="vergence_right", learner=learner, seed=seed))
+    targets: list[float] = []
+    gains: list[float] = []
+    errors = tp.run(ctl, tp.jumps(seed), jumps * JUMP_FRAMES, targets=targets, first_gains=gains)
+    acq = tp.acquisition_frames(errors, targets)
+    tg = np.asarray(targets)
+    starts = np.flatnonzero(np.diff(tg) != 0) + 1
+    floors = np.array([floor_frames(tg[s] - tg[s - 1], 0.0) for s in starts])
+    return np.asarray(gains), acq, floors, ctl
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_first_step_converges_within_ten_percent_and_does_not_drift_over_1000_jumps(seed):
+    gains, acq, floors, ctl = jumps_run("radial", seed, 1000)
+    early, late = np.median(gains[100:200]), np.median(gains[-100:])
+    assert 0.9 <= early <= 1.1, early
+    assert 0.9 <= late <= 1.1, late  # no drift into overshoot with more training
+    assert np.percentile(gains[-100:], 90) <= 1.15
+    # Acquisition within one frame of the physical floor on the median jump.
+    assert np.median((acq - floors)[-100:]) <= 1.0
+    assert ctl.net.updates > 10_000
+
+
+def test_the_radial_learner_beats_the_paper_network_on_the_first_step():
+    radial, _, _, _ = jumps_run("radial", 3, 200)
+    paper, _, _, _ = jumps_run("paper", 3, 200)
+    assert abs(np.median(radial[-50:]) - 1) < 0.1
+    assert abs(np.median(paper[-50:]) - 1) > 2 * abs(np.median(radial[-50:]) - 1)
+
+
+def test_zero_error_gives_zero_output_whatever_the_weights():
+    net = RadialLearner()
+    net.w = np.random.default_rng(1).normal(0, 1e-2, net.w.size)
+    assert net.forward(0.0, 0.0)[0] == 0.0
+    ctl = FelController(FelParams(joint="vergence_right", learner="radial"))
+    ctl.net.w = net.w
+    step = ctl.step(JointInput(frame=0, t=0.0, seen=True, error=(0.0, 0.0), q=0.3))
+    assert step.u_nn == 0.0 and step.value == 0.3
+
+
+def test_a_command_the_joint_has_not_reached_is_not_credited():
+    ctl = FelController(FelParams(joint="vergence_right", learner="radial"))
+    ctl.step(JointInput(frame=0, t=0.0, seen=True, error=(200.0, 0.0), q=0.0))
+    ctl.step(JointInput(frame=1, t=1 / 30, seen=True, error=(200.0, 0.0), q=0.0))
+    sent = ctl._history[0][2]
+    # Frame 2 judges frame 0's command; the joint is still far from it: no update.
+    assert not ctl.step(JointInput(frame=2, t=2 / 30, seen=True, error=(150.0, 0.0), q=sent / 2)).learned
+    # Frame 3 judges frame 1's command, which the joint has reached: learned.
+    assert ctl.step(JointInput(frame=3, t=3 / 30, seen=True, error=(20.0, 0.0), q=ctl._history[1][2])).learned
+
+
+def test_radial_checkpoint_round_trip_and_learner_mismatch(tmp_path):
+    from escher.services.fel.core import CheckpointError
+
+    a = FelController(FelParams(joint="tilt", learner="radial"))
+    a.net.w = np.linspace(0, 1e-3, a.net.w.size)
+    a.save(tmp_path / "c.npz")
+    b = FelController(FelParams(joint="tilt", learner="radial"))
+    assert b.restore(tmp_path / "c.npz") == []
+    np.testing.assert_array_equal(a.net.w, b.net.w)
+    with pytest.raises(CheckpointError, match="radial"):
+        FelController(FelParams(joint="tilt")).restore(tmp_path / "c.npz")
+
+
+def test_radial_is_for_position_control():
+    with pytest.raises(ValueError, match="position"):
+        FelParams(joint="tilt", learner="radial", control="velocity")
+    assert math.isfinite(RadialLearner().gain(100.0))
