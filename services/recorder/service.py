@@ -102,15 +102,17 @@ def run(node: Node, args: argparse.Namespace) -> int:
     def set_config(mode, params):
         raise ValueError("the recorder's settings are fixed at start (its flags)")
 
-    handles = [node.bus.subscribe(expr, on_sample) for expr in recorder.settings.keys]
+    # Not named ``handles``: the loop below must not rebind ``handle``, which the posts
+    # still queued at stop call.
+    subscriptions = [node.bus.subscribe(expr, on_sample) for expr in recorder.settings.keys]
     node.serve_config(get_config, set_config)
     node.ready()
     node.log.info("recording %s to %s", " ".join(recorder.settings.keys), recorder.next_path)
     try:
         _spin(node, args, recorder)
     finally:
-        for handle in handles:
-            handle.undeclare()
+        for subscription in subscriptions:
+            subscription.undeclare()
         _drain(node)
         files = recorder.close()
     node.log.info("wrote %d messages to %s; dropped %d invalid; %d lost upstream", recorder.messages,

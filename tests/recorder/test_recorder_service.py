@@ -189,3 +189,34 @@ def test_the_real_plant_is_recorded_bit_exact(router, tmp_path: Path):
         if (r.key, message.frame) in heard:
             assert heard[(r.key, message.frame)] == r.payload
     assert len(heard) >= 6
+
+
+class _StopWhenReady(Node):
+    """A node that, as soon as the service is ready, receives ``burst`` and is told to stop,
+    all before its loop has handled any of it: stopped while behind, deterministically."""
+
+    burst: list[tuple[str, bytes]] = []
+
+    def ready(self) -> None:
+        super().ready()
+        publisher = self.bus.attach()
+        for key, payload in self.burst:
+            publisher.put(key, payload)
+        self.request_stop()
+
+
+def test_stopping_with_messages_queued_writes_them_and_finishes_the_file(tmp_path: Path):
+    """Ctrl-C, SIGTERM or `escher down` while the recorder is behind: what is queued is
+    written and the file gets its footer and index (it used to crash with a TypeError)."""
+    items = [(k, codec.encode(m)) for k, m in samples()]
+    node = _StopWhenReady("recorder", HEAD, MemoryBus())
+    node.burst = items
+    path = tmp_path / "behind.mcap"
+    try:
+        code = service.run(node, service_args("-o", str(path), "--keys", f"escher/{HEAD}/**"))
+    finally:
+        node.close()
+    assert code == 0
+    report = Report(path)
+    assert [(r.key, r.payload) for r in read_messages(path, report)] == items
+    assert report.complete and not report.problems
