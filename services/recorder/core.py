@@ -12,9 +12,12 @@ Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
   (a ``ConfigReply``, say) is stamped with the latest ``t`` seen, so the file stays in
   simulated time. Wall time is not lost: every ``Clock`` carries ``wall``.
 * **A clock that jumps back** by more than :data:`RESET_S` (the plant restarted)
-  starts a new file with a new epoch, so no file's clock goes backwards. Only the
-  plant's per-frame messages (clock, joints, truth) can do that: answers that reach the recorder late (buffered across
-  a network outage) keep their own, older stamps in the same file.
+  starts a new file with a new epoch, so no file's clock goes backwards. Only a
+  ``Clock`` on a plant's clock key (``escher/<head>/clock``, compared with that key's
+  own latest stamp) can do that: any other message, whatever its schema, keeps its
+  stamp in the open file, so answers that reach the recorder late (buffered across a
+  network outage) stay where they are, and a Clock-schema message put on some other
+  key cannot split the recording (50 such messages used to make 51 files).
 * **Unknown or invalid payloads are dropped and counted per key**, as every escher
   subscriber drops them: a channel needs a schema to be read, and replaying a payload
   no service accepted reproduces nothing. The counts go into the file's close metadata
@@ -48,6 +51,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from escher.schemas.codec import decode_any
+from escher.schemas import keys
 from escher.schemas.messages import (
     BY_SCHEMA, Clock, FelDiagnostics, Frame, GroundTruth, JointCommand, JointState, TargetObservation,
 )
@@ -59,9 +63,13 @@ from .mcapio import FORMAT, McapFile, entries_for, to_ns
 PER_FRAME = (Clock, JointState, GroundTruth, Frame, TargetObservation, JointCommand, FelDiagnostics)
 
 RESET_S = 1.0
-# Published by the plant once per frame, in order: their stamps go back only on a restart.
-PLANT_CLOCKED = (Clock, JointState, GroundTruth)
 DEFAULT_CHUNK = 1024 * 1024
+
+
+def is_clock_key(key: str) -> bool:
+    """Whether ``key`` is a plant's clock key, ``escher/<head>/clock``."""
+    parts = key.split("/")
+    return len(parts) == 3 and parts[0] == keys.ROOT and parts[2] == keys.CLOCK
 
 
 @dataclass(frozen=True)
@@ -117,7 +125,7 @@ class Recorder:
     _index: int = 0
     _epoch_ns: int | None = None
     _latest_t_ns: int = 0
-    _max_t_ns: int | None = None
+    _clock_max_ns: dict[str, int] = field(default_factory=dict)  # per plant clock key
     _last_frame: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -175,13 +183,13 @@ class Recorder:
         wall_ns = time.time_ns() if wall_ns is None else wall_ns
         t = getattr(message, "t", None)
         t_ns = to_ns(t) if isinstance(t, float) else None
-        # Only the plant's own clock going back means a new run: other messages may arrive
+        # Only a plant's own clock going back means a new run: other messages may arrive
         # late (answers buffered across a network outage) and keep their own stamps.
-        if isinstance(message, PLANT_CLOCKED) and t_ns is not None and self._max_t_ns is not None \
-                and t_ns + to_ns(RESET_S) < self._max_t_ns:
+        clock_key = t_ns is not None and isinstance(message, Clock) and is_clock_key(key)
+        if clock_key and key in self._clock_max_ns and t_ns + to_ns(RESET_S) < self._clock_max_ns[key]:
             self._close_file()  # the clock went back: a new run, a new file and epoch
             self._epoch_ns = None
-            self._max_t_ns = None
+            self._clock_max_ns.clear()
         if self._epoch_ns is None:
             self._epoch_ns = self.settings.epoch_ns if self.settings.epoch_ns is not None \
                 else wall_ns - (t_ns or 0)
@@ -192,7 +200,8 @@ class Recorder:
             return False
         if t_ns is not None:
             self._latest_t_ns = t_ns
-            self._max_t_ns = t_ns if self._max_t_ns is None else max(self._max_t_ns, t_ns)
+        if clock_key:
+            self._clock_max_ns[key] = max(self._clock_max_ns.get(key, t_ns), t_ns)
         self._rotate_for_duration(log_ns)
         out = self._open()
         out.write(entries_for(key, message, payload, log_ns), log_ns)

@@ -189,3 +189,24 @@ def test_a_restarted_rotating_recorder_continues_after_the_files_there(tmp_path:
     assert second.closed_files == [tmp_path / "r_008.mcap"]
     assert (tmp_path / "r_007.mcap").read_bytes() == b"precious"
     assert len(list(read_messages(second.closed_files[0], Report(second.closed_files[0])))) == 3
+
+
+def test_only_the_plants_clock_key_starts_a_new_file(tmp_path: Path):
+    """A Clock (or JointState, GroundTruth) whose stamp goes back on any other key is a
+    message like any other: 50 of them used to make 51 files. The plant's clock key,
+    ``escher/<head>/clock``, going back still starts a new run's file."""
+    def clock(t: float, i: int) -> Clock:
+        return Clock(t=t, frame=i, clock="lockstep", period=0.1, wall=0.0)
+
+    p = f"escher/{HEAD}/"
+    forged = [(p + ("plant/truth" if i % 3 else "vision/left/target"), clock(1000.0 - 10.0 * i, i))
+              for i in range(50)]
+    joints = samples()[1]
+    assert joints[0] == p + "plant/joints"
+    back = [(p + "plant/joints", joints[1].model_copy(update={"t": t})) for t in (900.0, 5.0, 800.0)]
+    recorder = record(tmp_path / "forged.mcap", [(p + "clock", clock(1000.0, 0)), *forged, *back],
+                      max_bytes=10**9)
+    assert len(recorder.closed_files) == 1 and recorder.messages == 54
+    run = [(p + "clock", clock(0.5 * i, i)) for i in range(5)]
+    restarted = record(tmp_path / "restart.mcap", run + forged[:3] + run, max_bytes=10**9)
+    assert len(restarted.closed_files) == 2
