@@ -112,7 +112,8 @@ def register(subparsers: Any) -> None:
     """Add ``record``, ``play``, ``info`` and ``export`` to an argparse sub-parser set."""
     from . import service
 
-    p = subparsers.add_parser("record", help="record bus traffic to MCAP (like ros2 bag record)")
+    p = subparsers.add_parser("record", help="record bus traffic to MCAP (like ros2 bag record)",
+                              epilog=service.CAP_HELP)
     p.add_argument("keyexprs", nargs="*", metavar="KEY_EXPR",
                    help="absolute key expressions to record (default escher/**)")
     service.add_arguments(p, keys_flag=False)

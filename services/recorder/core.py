@@ -34,6 +34,16 @@ Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
   exceed the limit by up to one chunk) or by recorded duration (simulated seconds).
   With rotation on, files are ``<stem>_000.mcap``, ``<stem>_001.mcap`` …; without, the
   output is exactly the name given. An existing file is never overwritten.
+* **A recording is capped on disk by default**, as rosbag2's ``--max-bag-size`` and
+  ``--max-bag-files`` do: a file is closed at :data:`DEFAULT_FILE_BYTES` even without
+  rotation (the next one is ``<stem>_001.mcap``), and a recording keeps at most
+  :data:`DEFAULT_MAX_FILES` files, deleting its oldest closed file to open a new one.
+  So a recording never holds much more than ``max_files × file size`` (a lockstep run
+  with images writes about 2 GB in 5 minutes).
+* **A write error is not a crash.** An ``OSError`` while opening, writing or closing a
+  file (the folder made read-only, a full disk) abandons that file as a crash would
+  (readable up to its last closed chunk), counts the messages it could not write
+  (``unwritten``) and tries again with a new file :data:`RETRY_S` later.
 * **A restarted recorder continues.** With rotation on, numbering starts after the
   highest ``<stem>_NNN.mcap`` already there, so a recorder that was killed and restarted
   by its launcher leaves the killed file as it was (readable up to its last closed
@@ -64,6 +74,9 @@ PER_FRAME = (Clock, JointState, GroundTruth, Frame, TargetObservation, JointComm
 
 RESET_S = 1.0
 DEFAULT_CHUNK = 1024 * 1024
+DEFAULT_FILE_BYTES = 512 * 1024 * 1024
+DEFAULT_MAX_FILES = 8
+RETRY_S = 1.0
 
 
 def is_clock_key(key: str) -> bool:
@@ -83,6 +96,9 @@ class RecorderSettings:
     chunk_size: int = DEFAULT_CHUNK
     epoch_ns: int | None = None
     image_every: int = 1
+    # The cap on disk, whether or not the recording rotates (see the module docstring).
+    file_bytes: int = DEFAULT_FILE_BYTES
+    max_files: int = DEFAULT_MAX_FILES
 
     def __post_init__(self) -> None:
         if self.image_every < 1:
@@ -93,12 +109,30 @@ class RecorderSettings:
             raise ConfigError(f"max_seconds must be positive, got {self.max_seconds}")
         if self.chunk_size <= 0:
             raise ConfigError(f"chunk_size must be positive, got {self.chunk_size}")
+        if self.file_bytes <= 0 or self.max_files <= 0:
+            raise ConfigError(f"file_bytes and max_files must be positive, got {self.file_bytes} "
+                              f"and {self.max_files}")
         if self.output.suffix != ".mcap":
             raise ConfigError(f"output {self.output} must end in .mcap")
 
     @property
     def rotating(self) -> bool:
         return self.max_bytes is not None or self.max_seconds is not None
+
+    @property
+    def split_bytes(self) -> int:
+        """A file is closed once it has this many bytes on disk."""
+        return self.max_bytes if self.max_bytes is not None else self.file_bytes
+
+    def sequence(self) -> list[Path]:
+        """The numbered files of this recording already on disk (an earlier life's), oldest
+        first."""
+        out = self.output
+        if not out.parent.is_dir():
+            return []
+        pattern = re.compile(re.escape(out.stem) + r"_(\d{3,})" + re.escape(out.suffix) + "$")
+        found = [(int(m.group(1)), p) for p in out.parent.iterdir() if (m := pattern.match(p.name))]
+        return [p for _, p in sorted(found)]
 
     def path(self, index: int) -> Path:
         """The name of the ``index``-th file of this recording. Without rotation the first
@@ -118,31 +152,37 @@ class Recorder:
     recorded: Counter[str] = field(default_factory=Counter)
     gaps: Counter[str] = field(default_factory=Counter)
     skipped: Counter[str] = field(default_factory=Counter)  # images left out by image_every
+    unwritten: Counter[str] = field(default_factory=Counter)  # lost to write errors
     closed_files: list[Path] = field(default_factory=list)
+    deleted_files: list[Path] = field(default_factory=list)  # the oldest, over max_files
+    write_errors: int = 0
     last_drop: str = ""
     last_gap: str = ""
+    last_write_error: str = ""
     _file: McapFile | None = None
     _index: int = 0
     _epoch_ns: int | None = None
     _latest_t_ns: int = 0
     _clock_max_ns: dict[str, int] = field(default_factory=dict)  # per plant clock key
     _last_frame: dict[str, int] = field(default_factory=dict)
+    _earlier: list[Path] = field(default_factory=list)  # an earlier life's files (rotating)
+    _retry_ns: int | None = None  # after a write error: no new file before this wall time
 
     def __post_init__(self) -> None:
         if not self.settings.rotating and self.settings.output.exists():
             raise ConfigError(f"{self.settings.output} exists; give another name (never overwritten), "
                               "or rotate (--max-bytes/--max-seconds): a rotating recorder continues "
                               "after the files already there")
+        if self.settings.rotating:
+            self._earlier = self.settings.sequence()
         self._index = self._next_free_index()
 
     def _next_free_index(self) -> int:
         """With rotation: one past the highest ``<stem>_NNN.mcap`` already there (a restart)."""
-        out = self.settings.output
-        if not self.settings.rotating or not out.parent.is_dir():
+        if not self.settings.rotating:
             return 0
-        pattern = re.compile(re.escape(out.stem) + r"_(\d{3,})" + re.escape(out.suffix) + "$")
-        taken = [int(m.group(1)) for p in out.parent.iterdir() if (m := pattern.match(p.name))]
-        return max(taken) + 1 if taken else 0
+        taken = self.settings.sequence()
+        return int(taken[-1].stem.rsplit("_", 1)[1]) + 1 if taken else 0
 
     @property
     def messages(self) -> int:
@@ -159,7 +199,9 @@ class Recorder:
 
     @property
     def files(self) -> list[Path]:
-        return self.closed_files + ([self._file.path] if self._file is not None else [])
+        """Every file this recorder wrote and did not delete, the open one last."""
+        kept = [p for p in self.closed_files if p not in self.deleted_files]
+        return kept + ([self._file.path] if self._file is not None else [])
 
     def add(self, key: str, payload: bytes, wall_ns: int | None = None) -> bool:
         """Record one payload received on ``key``; False (and counted) if it was dropped."""
@@ -202,13 +244,41 @@ class Recorder:
             self._latest_t_ns = t_ns
         if clock_key:
             self._clock_max_ns[key] = max(self._clock_max_ns.get(key, t_ns), t_ns)
-        self._rotate_for_duration(log_ns)
-        out = self._open()
-        out.write(entries_for(key, message, payload, log_ns), log_ns)
+        if self._retry_ns is not None and wall_ns < self._retry_ns:
+            self.unwritten[key] += 1  # the last attempt failed: not again before retry_ns
+            return False
+        try:
+            self._rotate_for_duration(log_ns)
+            out = self._open()
+            out.write(entries_for(key, message, payload, log_ns), log_ns)
+        except OSError as exc:
+            self.unwritten[key] += 1
+            self._write_failed(exc, wall_ns)
+            return False
         self.recorded[key] += 1
-        if self.settings.max_bytes is not None and out.bytes_written >= self.settings.max_bytes:
-            self._close_file()
+        self._retry_ns = None
+        if out.bytes_written >= self.settings.split_bytes:
+            try:
+                self._close_file()
+            except OSError as exc:
+                self._write_failed(exc, wall_ns, self.closed_files[-1])
         return True
+
+    def _write_failed(self, exc: OSError, wall_ns: int, path: Path | None = None) -> None:
+        """Abandon the open file (as a crash would leave it) and retry later with a new one."""
+        path = path or (self._file.path if self._file is not None else self.settings.path(self._index))
+        if self._file is not None:
+            out, self._file = self._file, None
+            out.abandon()
+            self.closed_files.append(out.path)
+        self.write_errors += 1
+        self.last_write_error = f"{path}: {exc.strerror or exc}"
+        self._retry_ns = wall_ns + to_ns(RETRY_S)
+
+    @property
+    def failing(self) -> bool:
+        """The last attempt to write failed (messages are counted in ``unwritten``)."""
+        return self._retry_ns is not None
 
     def _rotate_for_duration(self, log_ns: int) -> None:
         limit = self.settings.max_seconds
@@ -220,11 +290,12 @@ class Recorder:
     def _open(self) -> McapFile:
         if self._file is None:
             path = self.settings.path(self._index)
-            if path.exists() and self.settings.rotating:
-                self._index = self._next_free_index()  # appeared since: go past it, never over it
+            while path.exists() and (self.settings.rotating or self._index > 0):
+                self._index += 1  # appeared since (or left by another run): never over it
                 path = self.settings.path(self._index)
             if path.exists():
                 raise ConfigError(f"{path} exists; give another output name (never overwritten)")
+            self._make_room()
             path.parent.mkdir(parents=True, exist_ok=True)
             metadata = {
                 "format": FORMAT,
@@ -239,20 +310,42 @@ class Recorder:
             self._index += 1
         return self._file
 
-    def flush(self) -> None:
+    def _make_room(self) -> None:
+        """Delete the oldest files of this recording until a new one keeps it within
+        ``max_files`` (an earlier life's first, then this one's closed files)."""
+        while True:
+            kept = self._earlier + [p for p in self.closed_files if p not in self.deleted_files]
+            if len(kept) < self.settings.max_files:
+                return
+            oldest = kept[0]
+            oldest.unlink(missing_ok=True)
+            if self._earlier and self._earlier[0] == oldest:
+                self._earlier.pop(0)
+            self.deleted_files.append(oldest)
+
+    def flush(self, wall_ns: int | None = None) -> None:
         """Write the open chunk now (a crash then loses nothing recorded so far)."""
         if self._file is not None and self._file.messages:
-            self._file.flush()
+            try:
+                self._file.flush()
+            except OSError as exc:
+                self._write_failed(exc, time.time_ns() if wall_ns is None else wall_ns)
 
     def _close_file(self) -> None:
+        """Finish the open file; an OSError comes out after the file is closed and listed."""
         if self._file is None:
             return
         out, self._file = self._file, None
-        out.close({"messages": str(out.messages), "dropped": json.dumps(dict(self.dropped)),
-                   "gaps": json.dumps(dict(self.gaps))})
         self.closed_files.append(out.path)
+        out.close({"messages": str(out.messages), "dropped": json.dumps(dict(self.dropped)),
+                   "gaps": json.dumps(dict(self.gaps)), "unwritten": json.dumps(dict(self.unwritten))})
 
     def close(self) -> list[Path]:
-        """Finish the open file (index and summary); the list of every file written."""
-        self._close_file()
-        return list(self.closed_files)
+        """Finish the open file (index and summary); the list of every file written and
+        kept. A write error on the way is counted (``last_write_error``), not raised."""
+        try:
+            self._close_file()
+        except OSError as exc:
+            self.write_errors += 1
+            self.last_write_error = f"{self.closed_files[-1]}: {exc.strerror or exc}"
+        return [p for p in self.closed_files if p not in self.deleted_files]

@@ -186,9 +186,13 @@ class McapFile:
     def __init__(self, path: Path, *, chunk_size: int, metadata: dict[str, str]) -> None:
         self.path = path
         self._file = _DirectFile(path)
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library=LIBRARY)
-        self._writer.add_metadata(META_RECORDING, metadata)
+        try:
+            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library=LIBRARY)
+            self._writer.add_metadata(META_RECORDING, metadata)
+        except BaseException:
+            self._file.close()
+            raise
         self._schemas: dict[tuple[str, bytes], int] = {}
         self._channels: dict[tuple[str, int], int] = {}
         self._sequence: dict[str, int] = {}
@@ -231,6 +235,11 @@ class McapFile:
     def flush(self) -> None:
         """Close the open chunk now (bounds what a crash can lose, at some compression cost)."""
         self._writer.flush()
+
+    def abandon(self) -> None:
+        """Close the file descriptor as it is, without index or summary (after a write
+        error: the file then reads, as a killed recorder's does, up to its last chunk)."""
+        self._file.close()
 
     def close(self, metadata: dict[str, str] | None = None) -> None:
         """Write the last chunk, the index and the summary; close the file."""

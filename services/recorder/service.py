@@ -20,7 +20,14 @@ from escher.errors import ConfigError
 from escher.argtypes import positive_float, positive_int
 from escher.node import Node
 
-from .core import DEFAULT_CHUNK, Recorder, RecorderSettings
+from .core import DEFAULT_CHUNK, DEFAULT_FILE_BYTES, DEFAULT_MAX_FILES, RETRY_S, Recorder, RecorderSettings
+
+CAP_HELP = (f"On disk a recording is capped by default: a file is closed at {DEFAULT_FILE_BYTES // 2**20} MiB "
+            f"(--max-bytes), and at most {DEFAULT_MAX_FILES} files are kept (--max-files), the oldest "
+            f"deleted to open a new one, so a recording takes at most about "
+            f"{DEFAULT_MAX_FILES * DEFAULT_FILE_BYTES // 2**30} GiB (rosbag2's --max-bag-size and "
+            "--max-bag-files). A write error (a read-only folder, a full disk) is logged in one line, "
+            f"the messages meanwhile counted as unwritten, and retried with a new file every {RETRY_S:g} s.")
 
 
 def default_output() -> Path:
@@ -34,7 +41,13 @@ def add_arguments(parser: argparse.ArgumentParser, *, keys_flag: bool = True) ->
     if keys_flag:
         parser.add_argument("--keys", nargs="+", metavar="KEYEXPR", default=None,
                             help="absolute key expressions to record (default escher/**)")
-    parser.add_argument("--max-bytes", type=positive_int, help="rotate after a file reaches N bytes")
+    parser.add_argument("--max-bytes", type=positive_int,
+                        help="rotate after a file reaches N bytes, files numbered from _000 (default: "
+                             f"without rotation a file is still closed at {DEFAULT_FILE_BYTES} bytes, "
+                             f"{DEFAULT_FILE_BYTES // 2**20} MiB, and the next is <stem>_001.mcap)")
+    parser.add_argument("--max-files", type=positive_int, default=DEFAULT_MAX_FILES, metavar="N",
+                        help=f"keep at most N files of the recording, deleting the oldest (default "
+                             f"{DEFAULT_MAX_FILES})")
     parser.add_argument("--max-seconds", type=positive_float,
                         help="rotate after a file spans S seconds of recorded (message) time")
     parser.add_argument("--chunk-size", type=positive_int, default=DEFAULT_CHUNK,
@@ -67,6 +80,7 @@ def settings_from_args(args: argparse.Namespace) -> RecorderSettings:
         chunk_size=args.chunk_size,
         image_every=args.image_every,
         epoch_ns=None if args.epoch is None else round(args.epoch * 1e9),
+        max_files=args.max_files,
     )
 
 
@@ -74,19 +88,42 @@ def run(node: Node, args: argparse.Namespace) -> int:
     recorder = Recorder(settings_from_args(args))
     last_warning = [0.0]
 
+    last_error = [0.0, 0]  # when the last write error was logged, the unwritten count then
+
     def handle(key: str, payload: bytes, wall_ns: int) -> None:
-        gaps = recorder.gaps[key]
-        if recorder.add(key, payload, wall_ns):
+        gaps, errors, unwritten = recorder.gaps[key], recorder.write_errors, recorder.unwritten[key]
+        deleted = len(recorder.deleted_files)
+        ok = recorder.add(key, payload, wall_ns)
+        report_writes(recorder.write_errors != errors)
+        if len(recorder.deleted_files) != deleted:
+            node.log.info("deleted %s: the recording keeps at most %d files (--max-files)",
+                          recorder.deleted_files[-1], recorder.settings.max_files)
+        if ok:
             node.stats.received[key] += 1
             if recorder.gaps[key] != gaps:
                 node.log.warning("lost upstream: %s", recorder.last_gap)
             return
+        if recorder.unwritten[key] != unwritten:
+            return  # not written (a write error), not invalid: counted in unwritten
         node.stats.dropped[key] += 1
         now = time.monotonic()
         if now - last_warning[0] >= 1.0:  # at most one warning a second, with the total
             last_warning[0] = now
             node.log.warning("dropped %s (%d dropped so far)", recorder.last_drop,
                              sum(recorder.dropped.values()))
+
+    def report_writes(failed: bool) -> None:
+        """One line per write error (at most one a second), one when writing works again."""
+        total = sum(recorder.unwritten.values())
+        now = time.monotonic()
+        if failed and now - last_error[0] >= 1.0:
+            last_error[0] = now
+            node.log.error("cannot write %s; retrying every %g s (%d messages unwritten so far)",
+                           recorder.last_write_error, RETRY_S, total)
+        elif not recorder.failing and last_error[1] != total:
+            node.log.info("writing again, to %s (%d messages were not written)", recorder.current, total)
+        if not recorder.failing:
+            last_error[1] = total
 
     def on_sample(key: str, payload: bytes) -> None:
         wall_ns = time.time_ns()  # the Zenoh thread only stamps and hands over
@@ -95,7 +132,8 @@ def run(node: Node, args: argparse.Namespace) -> int:
     def get_config():
         return "recording", {
             "messages": recorder.messages, "dropped": sum(recorder.dropped.values()),
-            "gaps": sum(recorder.gaps.values()),
+            "gaps": sum(recorder.gaps.values()), "unwritten": sum(recorder.unwritten.values()),
+            "write_error": recorder.last_write_error if recorder.failing else "",
             "files": len(recorder.files), "file": str(recorder.current or ""),
         }
 
@@ -109,19 +147,23 @@ def run(node: Node, args: argparse.Namespace) -> int:
     node.ready()
     node.log.info("recording %s to %s", " ".join(recorder.settings.keys), recorder.next_path)
     try:
-        _spin(node, args, recorder)
+        _spin(node, args, recorder, report_writes)
     finally:
         for subscription in subscriptions:
             subscription.undeclare()
         _drain(node)
+        errors = recorder.write_errors
         files = recorder.close()
-    node.log.info("wrote %d messages to %s; dropped %d invalid; %d lost upstream", recorder.messages,
-                  ", ".join(map(str, files)) or "no file (nothing received)",
-                  sum(recorder.dropped.values()), sum(recorder.gaps.values()))
+        if recorder.write_errors != errors:
+            node.log.error("cannot finish %s", recorder.last_write_error)
+    node.log.info("wrote %d messages to %s; dropped %d invalid; %d lost upstream; %d unwritten",
+                  recorder.messages, ", ".join(map(str, files)) or "no file (nothing received)",
+                  sum(recorder.dropped.values()), sum(recorder.gaps.values()),
+                  sum(recorder.unwritten.values()))
     return 0
 
 
-def _spin(node: Node, args: argparse.Namespace, recorder: Recorder) -> None:
+def _spin(node: Node, args: argparse.Namespace, recorder: Recorder, report_writes) -> None:
     start = time.monotonic()
     flush = args.flush_interval if args.flush_interval and args.flush_interval > 0 else None
     next_flush = start + (flush or 0.0)
@@ -137,7 +179,9 @@ def _spin(node: Node, args: argparse.Namespace, recorder: Recorder) -> None:
         if node.spin(done, timeout=max(step, 0.001)) and done is not None:
             return
         if flush is not None and time.monotonic() >= next_flush:
+            errors = recorder.write_errors
             recorder.flush()
+            report_writes(recorder.write_errors != errors)
             next_flush = time.monotonic() + flush
 
 

@@ -16,6 +16,8 @@ from escher.services.recorder.read import Report, read_messages
 from mcap.reader import make_reader
 from recorder_samples import HEAD, frame, record, samples
 
+from escher.services.recorder.core import Recorder, RecorderSettings
+
 from escher.errors import ConfigError
 
 EPOCH = 1_000_000_000_000
@@ -116,7 +118,7 @@ def test_invalid_payloads_are_dropped_and_counted(tmp_path: Path):
 def test_rotation_by_size_closes_complete_files(tmp_path: Path):
     frames = [frame("left", 0.1 * i, i) for i in range(30)]
     items = [(f"escher/{HEAD}/plant/camera/left", f) for f in frames]
-    recorder = record(tmp_path / "rot.mcap", items, max_bytes=8_000, chunk_size=2_000)
+    recorder = record(tmp_path / "rot.mcap", items, max_bytes=8_000, chunk_size=2_000, max_files=100)
     files = recorder.closed_files
     assert len(files) >= 3
     assert [p.name for p in files] == [f"rot_{i:03d}.mcap" for i in range(len(files))]
@@ -210,3 +212,74 @@ def test_only_the_plants_clock_key_starts_a_new_file(tmp_path: Path):
     run = [(p + "clock", clock(0.5 * i, i)) for i in range(5)]
     restarted = record(tmp_path / "restart.mcap", run + forged[:3] + run, max_bytes=10**9)
     assert len(restarted.closed_files) == 2
+
+
+def test_a_recording_is_capped_on_disk_by_default(tmp_path: Path):
+    """Without any flag a file is closed at its size cap and the next one opened (the
+    output keeps its exact name, as without rotation), and a recording keeps at most
+    ``max_files`` files, deleting its oldest: nothing grows without bound."""
+    from escher.services.recorder.core import DEFAULT_FILE_BYTES, DEFAULT_MAX_FILES
+
+    defaults = RecorderSettings(output=tmp_path / "d.mcap")
+    assert (defaults.file_bytes, defaults.max_files) == (DEFAULT_FILE_BYTES, DEFAULT_MAX_FILES)
+    assert DEFAULT_FILE_BYTES * DEFAULT_MAX_FILES <= 8 * 2**30
+    frames = [(f"escher/{HEAD}/plant/camera/left", frame("left", 0.1 * i, i)) for i in range(40)]
+    recorder = record(tmp_path / "cap.mcap", frames, file_bytes=8_000, chunk_size=2_000, max_files=3)
+    on_disk = sorted(p.name for p in tmp_path.glob("cap*.mcap"))
+    assert len(recorder.closed_files) > 5 and recorder.closed_files[0].name == "cap.mcap"
+    assert recorder.closed_files[1].name == "cap_001.mcap"
+    assert on_disk == sorted(p.name for p in recorder.closed_files[-3:]) == sorted(p.name for p in recorder.files)
+    assert recorder.deleted_files == recorder.closed_files[:-3]
+    assert sum(p.stat().st_size for p in tmp_path.glob("cap*.mcap")) <= 3 * (8_000 + 2 * 4_000)
+    kept = [r.payload for p in recorder.files for r in read_messages(p, Report(p))]
+    assert kept == [codec.encode(f) for _, f in frames][-len(kept):], "the newest, in order"
+
+
+def test_a_write_error_abandons_the_file_and_retries_with_a_new_one(tmp_path: Path, monkeypatch):
+    """The output folder replaced mid-run (so no new file can be made there), then a full
+    disk on the open file: each error abandons the file, counts what could not be written,
+    raises nothing, and a retry after RETRY_S writes to a new file once writing works."""
+    from escher.services.recorder import mcapio
+    from escher.services.recorder.core import RETRY_S
+
+    folder = tmp_path / "out"
+    clock = [(f"escher/{HEAD}/clock", Clock(t=0.1 * i, frame=i, clock="lockstep", period=0.1, wall=0.0))
+             for i in range(40)]
+    payloads = [(k, codec.encode(m)) for k, m in clock]
+    recorder = Recorder(RecorderSettings(output=folder / "w.mcap", max_seconds=0.5, epoch_ns=10**12,
+                                         max_files=100))
+    wall = [10**12]
+
+    def add(i: int, step_s: float = 0.001) -> bool:
+        wall[0] += int(step_s * 1e9)
+        return recorder.add(*payloads[i], wall_ns=wall[0])
+
+    assert all(add(i) for i in range(5))  # w_000.mcap holds 0..4
+    folder.rename(tmp_path / "moved")
+    folder.write_bytes(b"")  # the folder is now a file: w_001.mcap cannot be made
+    assert not add(5) and recorder.failing and "w_001.mcap" in recorder.last_write_error
+    assert not add(6) and recorder.write_errors == 1, "no new attempt before RETRY_S"
+    assert not add(7, RETRY_S) and recorder.write_errors == 2, "retried, failed again"
+    folder.unlink()
+    (tmp_path / "moved").rename(folder)
+    assert add(8, RETRY_S) and not recorder.failing  # retried: works again
+    assert all(add(i) for i in range(9, 12))
+    real_write = mcapio._DirectFile.write
+
+    def full(self, data):  # the disk is full
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(mcapio._DirectFile, "write", full)
+    recorder.flush(wall[0])
+    assert recorder.failing and "No space left" in recorder.last_write_error
+    monkeypatch.setattr(mcapio._DirectFile, "write", real_write)
+    assert not add(12)  # within RETRY_S of the error: counted, not written
+    assert all(add(i, RETRY_S) for i in range(13, 40))
+    files = recorder.close()
+    assert recorder.unwritten == {payloads[0][0]: 4}
+    assert recorder.messages == 40 - 4
+    written = [(p, Report(p)) for p in files]
+    read = {r.payload for p, report in written for r in read_messages(p, report)}
+    lost_in_full_file = {payloads[i][1] for i in range(8, 12)} - read  # its open chunk never reached disk
+    assert read | lost_in_full_file | {payloads[i][1] for i in (5, 6, 7, 12)} == {p for _, p in payloads}
+    assert [report.complete for _, report in written].count(False) == 1  # only the abandoned one

@@ -18,7 +18,7 @@ import pytest
 from escher.schemas import codec
 from escher.services.recorder import service
 from escher.services.recorder.read import Report, read_messages
-from escher_support import escher_command, wait_for_token
+from escher_support import escher_command, poll_until, wait_for_token
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader, make_reader
 from recorder_samples import HEAD, frame, samples
@@ -75,7 +75,7 @@ def test_sigkill_loses_at_most_the_open_chunk(router, tmp_path: Path):
     name = "rec-kill"
     out = tmp_path / "k.mcap"
     proc = subprocess.Popen(
-        recorder_command("record", "-o", str(out), "--chunk-size", "4000", "--max-bytes", "30000",
+        recorder_command("record", "-o", str(out), "--chunk-size", "4000", "--max-bytes", "30000", "--max-files", "100",
                          "--flush-interval", "0", "--name", name, f"escher/{router.head}/**"),
         env=router.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     bus = router.client()
@@ -220,3 +220,70 @@ def test_stopping_with_messages_queued_writes_them_and_finishes_the_file(tmp_pat
     report = Report(path)
     assert [(r.key, r.payload) for r in read_messages(path, report)] == items
     assert report.complete and not report.problems
+
+
+def test_an_unwritable_output_folder_is_one_line_retried_and_no_crash(router, tmp_path: Path):
+    """The output folder goes away mid-run (replaced by a file, so nothing can be made
+    there; a read-only folder is the same for a non-root recorder): the recorder logs one
+    line, no traceback, counts what it could not write, keeps its token, and once the
+    folder is back writes on into a new file; SIGTERM then exits 0."""
+    from escher.schemas.messages import Clock
+
+    head, name = router.head, "rec-ro"
+    folder = tmp_path / "out"
+    proc = subprocess.Popen(
+        recorder_command("record", "-o", str(folder / "ro.mcap"), "--max-seconds", "0.5",
+                         "--name", name, f"escher/{head}/**"),
+        env=router.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    bus = router.client()
+    sent = [0]
+
+    def put_clock() -> None:
+        i = sent[0]
+        sent[0] += 1
+        bus.put(f"escher/{head}/clock",
+                codec.encode(Clock(t=0.1 * i, frame=i, clock="lockstep", period=0.1, wall=0.0)))
+
+    def params() -> dict:
+        return query_config(bus, head, name).params
+
+    try:
+        assert wait_for_token(bus, f"escher/{head}/alive/{name}")
+        for _ in range(5):
+            put_clock()
+        wait_recorded(bus, head, name, 5)
+        folder.rename(tmp_path / "moved")
+        folder.write_bytes(b"")
+        for _ in range(3):
+            put_clock()  # the first of these needs a new file (0.5 s of recorded time)
+        poll_until(lambda: params()["unwritten"] >= 3, 20, "the recorder to count unwritten messages")
+        assert params()["write_error"]
+        folder.unlink()
+        (tmp_path / "moved").rename(folder)
+
+        def writes_again() -> bool:
+            put_clock()
+            return params()["messages"] > 5
+
+        poll_until(writes_again, 20, "the recorder to write again", poll=0.2)
+        assert wait_for_token(bus, f"escher/{head}/alive/{name}", timeout=1)
+        os.killpg(proc.pid, signal.SIGTERM)
+        code = proc.wait(10)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    err = proc.stderr.read()
+    assert code == 0, err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
+    errors = [line for line in err.splitlines() if "cannot write" in line]
+    assert 1 <= len(errors) <= 30 and f"{folder}/ro_001.mcap" in errors[0], err[-3000:]
+    assert "writing again" in err
+    files = sorted(folder.glob("ro_*.mcap"))
+    assert [f.name for f in files][:2] == ["ro_000.mcap", "ro_001.mcap"]
+    for path in files:
+        report = Report(path)
+        list(read_messages(path, report))
+        assert report.complete
