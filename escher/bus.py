@@ -9,12 +9,19 @@ publisher's thread), so callbacks must only hand work over, never block.
 Key expressions follow Zenoh: chunks separated by ``/``, ``*`` matches one chunk and
 ``**`` any number of chunks (including none), and ``$*`` inside a chunk matches any
 characters of that chunk (``fel-$*``).
+
+History: a put with ``history=N`` keeps the key's last N samples for late subscribers,
+and a subscription with ``history=True`` first receives what such publishers keep, then
+the live samples (Zenoh's ``zenoh.ext`` advanced publisher and subscriber; the recorder
+uses it to recover what was published while it was down). Plain subscribers see no
+difference.
 """
 
 from __future__ import annotations
 
 import logging
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
@@ -41,9 +48,10 @@ class PendingQuery(Protocol):
 
 
 class Bus(Protocol):
-    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False) -> None: ...
+    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False,
+            history: int = 0) -> None: ...
 
-    def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle: ...
+    def subscribe(self, keyexpr: str, callback: SampleCallback, *, history: bool = False) -> Handle: ...
 
     def serve(self, key: str, callback: QueryCallback) -> Handle: ...
 
@@ -122,25 +130,42 @@ class ZenohBus:
     def open(cls, settings: Any) -> "ZenohBus":
         return cls(settings.open())
 
-    def _publisher(self, key: str, express: bool, droppable: bool) -> Any:
+    def _publisher(self, key: str, express: bool, droppable: bool, history: int = 0) -> Any:
         with self._lock:
-            pub = self._publishers.get((key, express, droppable))
+            pub = self._publishers.get((key, express, droppable, history))
             if pub is None:
                 # Lockstep must not lose a message: block when congested, unless the
                 # stream prefers its newest sample (realtime camera frames).
                 cc = self._zenoh.CongestionControl.DROP if droppable else self._zenoh.CongestionControl.BLOCK
-                pub = self.session.declare_publisher(key, express=express, congestion_control=cc)
-                self._publishers[(key, express, droppable)] = pub
+                pub = self._declare_publisher(key, history, express=express, congestion_control=cc)
+                self._publishers[(key, express, droppable, history)] = pub
             return pub
 
-    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False) -> None:
-        self._publisher(key, express, droppable).put(payload)
+    def _declare_publisher(self, key: str, history: int, **options: Any) -> Any:
+        if not history:
+            return self.session.declare_publisher(key, **options)
+        from zenoh.ext import CacheConfig, MissDetectionConfig, declare_advanced_publisher
 
-    def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
+        # Sequence numbers (miss detection) order the cache, so no session needs
+        # timestamping; publisher detection lets a subscriber that joined first ask later.
+        return declare_advanced_publisher(self.session, key, cache=CacheConfig(max_samples=history),
+                                          sample_miss_detection=MissDetectionConfig(),
+                                          publisher_detection=True, **options)
+
+    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False,
+            history: int = 0) -> None:
+        self._publisher(key, express, droppable, history).put(payload)
+
+    def subscribe(self, keyexpr: str, callback: SampleCallback, *, history: bool = False) -> Handle:
         def on_sample(sample: Any) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        return _Undeclare(self.session.declare_subscriber(keyexpr, on_sample))
+        if not history:
+            return _Undeclare(self.session.declare_subscriber(keyexpr, on_sample))
+        from zenoh.ext import HistoryConfig, declare_advanced_subscriber
+
+        return _Undeclare(declare_advanced_subscriber(
+            self.session, keyexpr, on_sample, history=HistoryConfig(detect_late_publishers=True)))
 
     def serve(self, key: str, callback: QueryCallback) -> Handle:
         return _Undeclare(self.session.declare_queryable(key, lambda q: callback(_ZenohQuery(q))))
@@ -214,7 +239,8 @@ class MemoryBus:
 
     def __init__(self, network: "MemoryBus | None" = None) -> None:
         shared = network._net if network is not None else None
-        self._net = shared or {"subs": [], "queryables": [], "tokens": [], "watchers": [], "lock": threading.Lock()}
+        self._net = shared or {"subs": [], "queryables": [], "tokens": [], "watchers": [], "history": {},
+                               "lock": threading.Lock()}
         self._own: list[Handle] = []
         self.closed = False
 
@@ -233,12 +259,22 @@ class MemoryBus:
         with self._net["lock"]:
             return list(self._net[table])
 
-    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False) -> None:
+    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False,
+            history: int = 0) -> None:
+        if history:
+            with self._net["lock"]:
+                kept = self._net["history"].setdefault(key, deque(maxlen=history))
+                kept.append(bytes(payload))
         for expr, callback in self._snapshot("subs"):
             if keyexpr_matches(expr, key):
                 callback(key, bytes(payload))
 
-    def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
+    def subscribe(self, keyexpr: str, callback: SampleCallback, *, history: bool = False) -> Handle:
+        if history:
+            with self._net["lock"]:
+                kept = [(k, p) for k, ps in self._net["history"].items() if keyexpr_matches(keyexpr, k) for p in ps]
+            for key, payload in kept:
+                callback(key, payload)
         return self._add("subs", (keyexpr, callback))
 
     def serve(self, key: str, callback: QueryCallback) -> Handle:

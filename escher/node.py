@@ -30,7 +30,7 @@ from escher.errors import DecodeError, EscherError
 from escher.schemas import keys
 from escher.schemas.base import Message
 from escher.schemas.codec import decode, encode
-from escher.schemas.messages import ConfigReply, ConfigRequest, Scalar
+from escher.schemas.messages import ConfigReply, ConfigRequest, Frame, Scalar
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger(__name__)
@@ -69,17 +69,25 @@ class NodeStats:
         return sum(self.dropped.values())
 
 
+# Samples a publisher keeps for late subscribers (a restarted recorder): a few seconds of
+# a 30 Hz stream. Camera frames are not kept: 230 KB each.
+HISTORY = 100
+
+
 class Publisher(Generic[M]):
     """Publishes messages of one type on one key."""
 
-    def __init__(self, bus: Bus, key: str, cls: type[M], express: bool, droppable: bool = False) -> None:
+    def __init__(self, bus: Bus, key: str, cls: type[M], express: bool, droppable: bool = False,
+                 history: int = 0) -> None:
         self.key, self.cls = key, cls
         self._bus, self._express, self._droppable = bus, express, droppable
+        self._history = history
 
     def put(self, message: M) -> None:
         if not isinstance(message, self.cls):
             raise TypeError(f"{self.key} carries {self.cls.__name__}, got {type(message).__name__}")
-        self._bus.put(self.key, encode(message), express=self._express, droppable=self._droppable)
+        self._bus.put(self.key, encode(message), express=self._express, droppable=self._droppable,
+                      history=self._history)
 
 
 @dataclass
@@ -151,8 +159,11 @@ class Node:
     def publisher(self, relative: str, cls: type[M], *, express: bool = True,
                   droppable: bool = False) -> Publisher[M]:
         """A typed publisher. Messages are never dropped under congestion (lockstep needs
-        every one) unless ``droppable``, for streams where only the newest matters."""
-        return Publisher(self.bus, self.key(relative), cls, express, droppable)
+        every one) unless ``droppable``, for streams where only the newest matters. Its
+        last :data:`HISTORY` messages are kept for late subscribers (the recorder), camera
+        frames excepted."""
+        history = 0 if issubclass(cls, Frame) else HISTORY
+        return Publisher(self.bus, self.key(relative), cls, express, droppable, history)
 
     def subscribe(
         self,

@@ -44,6 +44,14 @@ Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
   file (the folder made read-only, a full disk) abandons that file as a crash would
   (readable up to its last closed chunk), counts the messages it could not write
   (``unwritten``) and tries again with a new file :data:`RETRY_S` later.
+* **A restarted recorder recovers the recent past.** Publishers keep their last
+  :data:`escher.node.HISTORY` samples per key (not camera frames) and the recorder
+  subscribes with history, so what was published while it was down (and what its
+  killed file's open chunk lost) comes to it first. What its previous file already
+  holds is dropped (counted as ``duplicates``): :meth:`Recorder.load_prior` reads the
+  payloads of the last file of the sequence, at most ``HISTORY`` per key, and a payload
+  received on the same key within :data:`PRIOR_S` of the first message is dropped once.
+  Payloads carry their own stamps, so two different messages never look alike.
 * **A restarted recorder continues.** With rotation on, numbering starts after the
   highest ``<stem>_NNN.mcap`` already there, so a recorder that was killed and restarted
   by its launcher leaves the killed file as it was (readable up to its last closed
@@ -53,12 +61,15 @@ Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from mcap.records import Message
 
 from escher.schemas.codec import decode_any
 from escher.schemas import keys
@@ -67,8 +78,11 @@ from escher.schemas.messages import (
 )
 
 from escher.errors import ConfigError, DecodeError
+from escher.node import HISTORY
+from escher.schemas.codec import MAGIC
 
-from .mcapio import FORMAT, McapFile, entries_for, to_ns
+from .mcapio import FORMAT, ROLE_MESSAGE, McapFile, entries_for, to_ns
+from .read import Report, iter_records
 
 PER_FRAME = (Clock, JointState, GroundTruth, Frame, TargetObservation, JointCommand, FelDiagnostics)
 
@@ -77,6 +91,26 @@ DEFAULT_CHUNK = 1024 * 1024
 DEFAULT_FILE_BYTES = 512 * 1024 * 1024
 DEFAULT_MAX_FILES = 8
 RETRY_S = 1.0
+PRIOR_S = 10.0  # history comes first: compare with the previous file only this long
+PRIOR_SMALL = 16 * 1024 * 1024  # a last file smaller than this: read the one before too
+
+
+def _digest(key: str, payload: bytes) -> bytes:
+    return hashlib.blake2b(key.encode() + b"\0" + payload, digest_size=16).digest()
+
+
+def recent_payloads(path: Path, per_key: int = HISTORY) -> set[bytes]:
+    """Digests of the last ``per_key`` messages of every non-image key of a file, as far as
+    it reads (a killed recorder's file up to its last chunk)."""
+    report = Report(path)
+    last: dict[int, deque[bytes]] = {}
+    for record in iter_records(path, report):
+        channel = report.channels.get(record.channel_id) if isinstance(record, Message) else None
+        if channel is None or channel.metadata.get("escher_role", ROLE_MESSAGE) != ROLE_MESSAGE:
+            continue
+        key = channel.metadata.get("escher_key", channel.topic)
+        last.setdefault(record.channel_id, deque(maxlen=per_key)).append(_digest(key, bytes(record.data)))
+    return {d for kept in last.values() for d in kept}
 
 
 def is_clock_key(key: str) -> bool:
@@ -155,6 +189,7 @@ class Recorder:
     unwritten: Counter[str] = field(default_factory=Counter)  # lost to write errors
     closed_files: list[Path] = field(default_factory=list)
     deleted_files: list[Path] = field(default_factory=list)  # the oldest, over max_files
+    duplicates: Counter[str] = field(default_factory=Counter)  # already in the previous file
     write_errors: int = 0
     last_drop: str = ""
     last_gap: str = ""
@@ -167,6 +202,8 @@ class Recorder:
     _last_frame: dict[str, int] = field(default_factory=dict)
     _earlier: list[Path] = field(default_factory=list)  # an earlier life's files (rotating)
     _retry_ns: int | None = None  # after a write error: no new file before this wall time
+    _prior: set[bytes] = field(default_factory=set)  # digests of the previous file's last messages
+    _prior_until_ns: int | None = None
 
     def __post_init__(self) -> None:
         if not self.settings.rotating and self.settings.output.exists():
@@ -183,6 +220,31 @@ class Recorder:
             return 0
         taken = self.settings.sequence()
         return int(taken[-1].stem.rsplit("_", 1)[1]) + 1 if taken else 0
+
+    def load_prior(self) -> list[Path]:
+        """Read what an earlier life's last file holds, so that history received again is
+        not written twice; the files read."""
+        read = self._earlier[-1:]
+        if read and read[0].stat().st_size < PRIOR_SMALL:
+            read = self._earlier[-2:]
+        for path in read:
+            self._prior |= recent_payloads(path)
+        return read
+
+    def _seen_before(self, key: str, payload: bytes, wall_ns: int) -> bool:
+        if not self._prior or payload[:4] == MAGIC:  # camera frames are never kept as history
+            return False
+        if self._prior_until_ns is None:
+            self._prior_until_ns = wall_ns + to_ns(PRIOR_S)
+        if wall_ns > self._prior_until_ns:
+            self._prior.clear()
+            return False
+        digest = _digest(key, payload)
+        if digest not in self._prior:
+            return False
+        self._prior.discard(digest)
+        self.duplicates[key] += 1
+        return True
 
     @property
     def messages(self) -> int:
@@ -205,6 +267,9 @@ class Recorder:
 
     def add(self, key: str, payload: bytes, wall_ns: int | None = None) -> bool:
         """Record one payload received on ``key``; False (and counted) if it was dropped."""
+        wall_ns = time.time_ns() if wall_ns is None else wall_ns
+        if self._seen_before(key, payload, wall_ns):
+            return True  # history this recording holds already
         try:
             message = decode_any(payload)
         except DecodeError as exc:
@@ -222,7 +287,6 @@ class Recorder:
             if isinstance(message, Frame) and index % self.settings.image_every:
                 self.skipped[key] += 1
                 return True
-        wall_ns = time.time_ns() if wall_ns is None else wall_ns
         t = getattr(message, "t", None)
         t_ns = to_ns(t) if isinstance(t, float) else None
         # Only a plant's own clock going back means a new run: other messages may arrive

@@ -16,7 +16,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from escher.errors import ConfigError
+from escher.errors import ConfigError, EscherError
 from escher.argtypes import positive_float, positive_int
 from escher.node import Node
 
@@ -58,6 +58,11 @@ def add_arguments(parser: argparse.ArgumentParser, *, keys_flag: bool = True) ->
                         help="log-time epoch, Unix s (default: wall clock at the first message minus its t)")
     parser.add_argument("--image-every", type=positive_int, default=1, metavar="N",
                         help="keep only camera frames whose index is a multiple of N (default 1: all)")
+    parser.add_argument("--history", action=argparse.BooleanOptionalAction, default=True,
+                        help="first take what publishers keep of the recent past (their last "
+                             "samples, not camera frames), so a restarted recorder recovers what was "
+                             "published while it was down; what its previous file holds is not "
+                             "written twice (default on)")
     parser.add_argument("--duration", type=positive_float, help="stop after S wall seconds")
     parser.add_argument("--count", type=positive_int, help="stop after N recorded messages")
     parser.add_argument("--name", default="recorder", help="service name (default recorder)")
@@ -133,6 +138,7 @@ def run(node: Node, args: argparse.Namespace) -> int:
         return "recording", {
             "messages": recorder.messages, "dropped": sum(recorder.dropped.values()),
             "gaps": sum(recorder.gaps.values()), "unwritten": sum(recorder.unwritten.values()),
+            "duplicates": sum(recorder.duplicates.values()),
             "write_error": recorder.last_write_error if recorder.failing else "",
             "files": len(recorder.files), "file": str(recorder.current or ""),
         }
@@ -142,7 +148,17 @@ def run(node: Node, args: argparse.Namespace) -> int:
 
     # Not named ``handles``: the loop below must not rebind ``handle``, which the posts
     # still queued at stop call.
-    subscriptions = [node.bus.subscribe(expr, on_sample) for expr in recorder.settings.keys]
+    subscriptions = [node.bus.subscribe(expr, on_sample, history=args.history)
+                     for expr in recorder.settings.keys]
+    if args.history:
+        try:
+            prior = recorder.load_prior()
+        except (OSError, EscherError) as exc:  # history then may be written twice: say so
+            node.log.warning("cannot read the previous file (%s): history may be recorded twice", exc)
+        else:
+            if prior:
+                node.log.info("continuing after %s: what it holds is not written again",
+                              ", ".join(map(str, prior)))
     node.serve_config(get_config, set_config)
     node.ready()
     node.log.info("recording %s to %s", " ".join(recorder.settings.keys), recorder.next_path)

@@ -287,3 +287,61 @@ def test_an_unwritable_output_folder_is_one_line_retried_and_no_crash(router, tm
         report = Report(path)
         list(read_messages(path, report))
         assert report.complete
+
+
+def _run_in_thread(node: Node, args: argparse.Namespace) -> tuple[threading.Thread, dict[str, int]]:
+    result: dict[str, int] = {}
+    thread = threading.Thread(target=lambda: result.setdefault("code", service.run(node, args)))
+    thread.start()
+    return thread, result
+
+
+def test_a_restarted_recorder_recovers_what_was_published_while_it_was_down(tmp_path: Path):
+    """Publishers keep their recent past and the recorder subscribes with history: what
+    was published while no recorder ran is in the next file, and what the previous file
+    holds is not written again (the real run() twice over the in-memory bus)."""
+    from escher.schemas import keys
+    from escher.schemas.messages import Clock
+
+    net = MemoryBus()
+    plant = Node("plant", HEAD, net.attach())
+    clock = plant.publisher(keys.CLOCK, Clock)
+    camera = plant.publisher(keys.camera("left"), type(frame("left", 0.0, 0)))
+    sent: list[bytes] = []
+
+    def tick() -> None:
+        i = len(sent)
+        message = Clock(t=0.1 * i, frame=i, clock="lockstep", period=0.1, wall=0.0)
+        clock.put(message)
+        camera.put(frame("left", 0.1 * i, i))  # camera frames are not kept: lost while down
+        sent.append(codec.encode(message))
+
+    out = tmp_path / "r.mcap"
+    argv = ["-o", str(out), "--max-seconds", "1000", "--keys", f"escher/{HEAD}/**"]
+    first = Node("recorder", HEAD, net.attach())
+    thread, result = _run_in_thread(first, service_args(*argv, "--count", "20"))  # 10 clocks, 10 frames
+    assert wait_for_token(plant.bus, f"escher/{HEAD}/alive/recorder", timeout=10)
+    for _ in range(10):
+        tick()
+    thread.join(20)
+    first.close()
+    assert result == {"code": 0}
+    for _ in range(10):
+        tick()  # nobody records these
+    second = Node("recorder", HEAD, net.attach())
+    # 10 clocks recovered (the other 10 kept are in r_000 already), then 5 live clocks and frames
+    thread, result = _run_in_thread(second, service_args(*argv, "--count", "20"))
+    assert wait_for_token(plant.bus, f"escher/{HEAD}/alive/recorder", timeout=10)
+    for _ in range(5):
+        tick()
+    thread.join(20)
+    second.close()
+    plant.close()
+    assert result == {"code": 0}
+    life1, life2 = (tmp_path / "r_000.mcap", tmp_path / "r_001.mcap")
+    clocks = [[r.payload for r in read_messages(p, Report(p)) if r.schema == "escher.Clock"] for p in (life1, life2)]
+    assert clocks[0] == sent[:10]
+    assert clocks[1] == sent[10:], "the outage recovered, nothing written twice"
+    frames = [codec.decode_any(r.payload).frame for r in read_messages(life2, Report(life2))
+              if r.schema == "escher.Frame"]
+    assert frames == [20, 21, 22, 23, 24]
