@@ -345,3 +345,70 @@ def test_a_restarted_recorder_recovers_what_was_published_while_it_was_down(tmp_
     frames = [codec.decode_any(r.payload).frame for r in read_messages(life2, Report(life2))
               if r.schema == "escher.Frame"]
     assert frames == [20, 21, 22, 23, 24]
+
+
+def test_a_killed_and_restarted_recorder_loses_nothing_kept_over_zenoh(router, tmp_path: Path):
+    """Over Zenoh, with a publisher that keeps its recent past (a Node's, as every service
+    has): SIGKILL the recorder once part of what it received is on disk (the rest, its open
+    chunk, is lost with it), publish on while it is down, restart it. The two files hold
+    every message published, each exactly once."""
+    from escher.schemas import keys
+    from escher.schemas.messages import Clock
+
+    head, name = router.head, "rec-back"
+    out = tmp_path / "back.mcap"
+
+    def start() -> subprocess.Popen:
+        return subprocess.Popen(
+            recorder_command("record", "-o", str(out), "--max-seconds", "10000", "--flush-interval", "0.2",
+                             "--name", name, f"escher/{head}/**"),
+            env=router.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            start_new_session=True)
+
+    plant = Node("plant", head, router.client())
+    clock = plant.publisher(keys.CLOCK, Clock)
+    sent: list[bytes] = []
+
+    def tick(n: int) -> None:
+        for _ in range(n):
+            i = len(sent)
+            message = Clock(t=0.1 * i, frame=i, clock="lockstep", period=0.1, wall=0.0)
+            clock.put(message)
+            sent.append(codec.encode(message))
+
+    procs = [start()]
+    try:
+        assert wait_for_token(plant.bus, f"escher/{head}/alive/{name}")
+        tick(20)
+        first = tmp_path / "back_000.mcap"
+        poll_until(lambda: first.exists() and len(list(read_messages(first, Report(first)))) == 20, 20,
+                   "20 messages on disk")
+        tick(10)
+        wait_recorded(plant.bus, head, name, 30)
+        os.killpg(procs[0].pid, signal.SIGKILL)  # before its next flush, say: 10 in its open chunk
+        procs[0].wait(10)
+        assert wait_for_token(plant.bus, f"escher/{head}/alive/{name}", alive=False)
+        tick(30)  # published while no recorder runs
+        procs.append(start())
+        assert wait_for_token(plant.bus, f"escher/{head}/alive/{name}")
+        def handled(n: int):  # recorded, or dropped as already on disk
+            params = query_config(plant.bus, head, name).params
+            return params["messages"] + params.get("duplicates", 0) >= n and params
+
+        poll_until(lambda: handled(60), 20, "the 60 kept messages")
+        tick(10)
+        params = poll_until(lambda: handled(70), 20, "the 10 live ones")
+        on_disk = len(list(read_messages(first, Report(first))))
+        assert params["duplicates"] == on_disk >= 20 and params["messages"] == 70 - on_disk
+        os.killpg(procs[1].pid, signal.SIGTERM)
+        assert procs[1].wait(10) == 0, procs[1].stderr.read()[-3000:]
+    finally:
+        plant.close()
+        for proc in procs:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+    files = sorted(tmp_path.glob("back_*.mcap"))
+    assert [f.name for f in files] == ["back_000.mcap", "back_001.mcap"]
+    recorded = [r.payload for f in files for r in read_messages(f, Report(f)) if r.schema == "escher.Clock"]
+    assert sorted(recorded, key=lambda p: codec.decode_any(p).frame) == sent
