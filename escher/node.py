@@ -69,9 +69,9 @@ class NodeStats:
         return sum(self.dropped.values())
 
 
-# Samples a publisher keeps for late subscribers (a restarted recorder): a few seconds of
-# a 30 Hz stream. Camera frames are not kept: 230 KB each.
-HISTORY = 100
+# Samples a publisher keeps per key for late subscribers (a restarted recorder): 33 s of a
+# 30 Hz stream, about 2 s of a lockstep run at 16x. Camera frames are not kept (230 KB each).
+HISTORY = 1000
 
 
 class Publisher(Generic[M]):
