@@ -12,7 +12,10 @@ the end of ``--duration``/``--count`` finish the file (index and summary).
 from __future__ import annotations
 
 import argparse
+import threading
 import time
+from collections import Counter
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
@@ -28,6 +31,19 @@ CAP_HELP = (f"On disk a recording is capped by default: a file is closed at {DEF
             f"{DEFAULT_MAX_FILES * DEFAULT_FILE_BYTES // 2**30} GiB (rosbag2's --max-bag-size and "
             "--max-bag-files). A write error (a read-only folder, a full disk) is logged in one line, "
             f"the messages meanwhile counted as unwritten, and retried with a new file every {RETRY_S:g} s.")
+
+
+# What may wait for the spin thread: a recorder that cannot keep up (a slow disk) drops
+# and counts what comes on top ("behind"), instead of growing without bound.
+MAX_QUEUED_BYTES = 256 * 2**20
+
+
+@dataclass
+class _Queue:
+    bytes: int = 0
+    behind: Counter[str] = field(default_factory=Counter)
+    reported: int = 0
+    reported_at: float = -1e9
 
 
 def default_output() -> Path:
@@ -95,7 +111,16 @@ def run(node: Node, args: argparse.Namespace) -> int:
 
     last_error = [0.0, 0]  # when the last write error was logged, the unwritten count then
 
+    queue, queue_lock = _Queue(), threading.Lock()
+
     def handle(key: str, payload: bytes, wall_ns: int) -> None:
+        with queue_lock:
+            queue.bytes -= len(payload)
+            behind = sum(queue.behind.values())
+        if behind != queue.reported and time.monotonic() - queue.reported_at >= 1.0:
+            queue.reported, queue.reported_at = behind, time.monotonic()
+            node.log.warning("behind: %d messages not recorded so far, over %d MiB were waiting to "
+                             "be written", behind, MAX_QUEUED_BYTES // 2**20)
         gaps, errors, unwritten = recorder.gaps[key], recorder.write_errors, recorder.unwritten[key]
         deleted = len(recorder.deleted_files)
         ok = recorder.add(key, payload, wall_ns)
@@ -132,13 +157,18 @@ def run(node: Node, args: argparse.Namespace) -> int:
 
     def on_sample(key: str, payload: bytes) -> None:
         wall_ns = time.time_ns()  # the Zenoh thread only stamps and hands over
+        with queue_lock:
+            if queue.bytes + len(payload) > MAX_QUEUED_BYTES:
+                queue.behind[key] += 1  # counted; logged from the spin thread
+                return
+            queue.bytes += len(payload)
         node.post(lambda: handle(key, payload, wall_ns))
 
     def get_config():
         return "recording", {
             "messages": recorder.messages, "dropped": sum(recorder.dropped.values()),
             "gaps": sum(recorder.gaps.values()), "unwritten": sum(recorder.unwritten.values()),
-            "duplicates": sum(recorder.duplicates.values()),
+            "duplicates": sum(recorder.duplicates.values()), "behind": sum(queue.behind.values()),
             "write_error": recorder.last_write_error if recorder.failing else "",
             "files": len(recorder.files), "file": str(recorder.current or ""),
         }

@@ -412,3 +412,23 @@ def test_a_killed_and_restarted_recorder_loses_nothing_kept_over_zenoh(router, t
     assert [f.name for f in files] == ["back_000.mcap", "back_001.mcap"]
     recorded = [r.payload for f in files for r in read_messages(f, Report(f)) if r.schema == "escher.Clock"]
     assert sorted(recorded, key=lambda p: codec.decode_any(p).frame) == sent
+
+
+def test_a_recorder_that_falls_behind_drops_and_counts_instead_of_growing(tmp_path: Path, monkeypatch):
+    """What waits for the recorder's loop is bounded (MAX_QUEUED_BYTES): on top of it,
+    messages are dropped and counted as ``behind``, so memory cannot grow without bound
+    (a recorder stuck behind once grew past 1.39 GB)."""
+    items = [(k, codec.encode(m)) for k, m in samples()]
+    limit = sum(len(p) for _, p in items[:4])
+    monkeypatch.setattr(service, "MAX_QUEUED_BYTES", limit)
+    node = _StopWhenReady("recorder", HEAD, MemoryBus())
+    node.burst = items  # all arrive before the loop handles any
+    path = tmp_path / "behind.mcap"
+    try:
+        assert service.run(node, service_args("-o", str(path), "--keys", f"escher/{HEAD}/**")) == 0
+    finally:
+        node.close()
+    report = Report(path)
+    written = [(r.key, r.payload) for r in read_messages(path, report)]
+    assert written == items[:len(written)] and 4 <= len(written) < len(items)
+    assert report.complete
