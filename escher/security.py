@@ -63,9 +63,11 @@ def acl(identities: tuple[str, ...] = IDENTITIES) -> dict[str, object]:
         subjects.append({"id": f"not-{rule_id}", "usernames": others})
         policies.append({"rules": [rule_id], "subjects": [f"not-{rule_id}"]})
 
+    # "reply" too: publishers keep their recent past and answer a restarted recorder's
+    # history queries with samples on these keys, which must not come from anyone else.
     for joint, allowed in CONTROLLERS.items():
-        deny(f"command-{joint}", ["put", "delete"], [f"escher/*/joint/{joint}/command"], set(allowed))
-    deny("plant-output", ["put", "delete"], ["escher/*/plant/**", "escher/*/clock"], {"plant"})
+        deny(f"command-{joint}", ["put", "delete", "reply"], [f"escher/*/joint/{joint}/command"], set(allowed))
+    deny("plant-output", ["put", "delete", "reply"], ["escher/*/plant/**", "escher/*/clock"], {"plant"})
     # Config changes (modes, parameters) have a key of their own: the operator's alone.
     deny("config-set", ["query"], [f"escher/*/{keys.config_set('*')}"], {"operator"})
     return {"enabled": True, "default_permission": "allow", "rules": rules,

@@ -350,3 +350,46 @@ def test_the_sniffer_sees_plaintext_without_tls(tmp_path: Path) -> None:
     captured = sniffer.stop()
     assert f"escher/{head}".encode() in captured
     assert b"in the clear" in captured
+
+
+def test_history_on_the_plants_keys_comes_only_from_the_plant(material: security.Material,
+                                                              secure_stack: dict[str, str]) -> None:
+    """Publishers keep their recent past for a restarted recorder, which asks for it with
+    queries that publishers answer. An intruder's publisher on the plant's clock key keeps
+    its forged samples locally (its puts are refused at the router), but its replies are
+    refused too: a recorder's history holds the plant's clock only."""
+    from zenoh.ext import CacheConfig, HistoryConfig, MissDetectionConfig
+    from zenoh.ext import declare_advanced_publisher, declare_advanced_subscriber
+
+    from escher.schemas.messages import Clock
+
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    key = f"escher/{head}/clock"
+    intruder = _session(material, "vision", endpoint)
+    recorder = _session(material, "recorder", endpoint)
+    forged = Clock(t=1e6, frame=10**6, clock="lockstep", period=0.1, wall=0.0)
+    got: list[Clock] = []
+    plant_seen = threading.Event()
+    try:
+        pub = declare_advanced_publisher(intruder.session, key, cache=CacheConfig(max_samples=10),
+                                         sample_miss_detection=MissDetectionConfig(),
+                                         publisher_detection=True)
+        for _ in range(5):
+            pub.put(encode(forged))
+
+        def on(sample) -> None:
+            clock = decode(sample.payload.to_bytes(), Clock)
+            got.append(clock)
+            if clock.frame < 10**6:
+                plant_seen.set()
+
+        sub = declare_advanced_subscriber(recorder.session, key, on,
+                                          history=HistoryConfig(detect_late_publishers=True))
+        assert plant_seen.wait(20), "no clock from the plant"
+        time.sleep(1.0)  # a window for forged history replies to show up (none may)
+        sub.undeclare()
+        pub.undeclare()
+    finally:
+        recorder.close()
+        intruder.close()
+    assert got and all(c.frame < 10**6 for c in got), [c.frame for c in got if c.frame >= 10**6][:3]
