@@ -5,8 +5,11 @@ deployment) and writes each valid payload through :class:`~.core.Recorder` (layo
 :mod:`.mcapio`). Zenoh callbacks only stamp the receive time and hand the payload to
 the node's spin thread, which decodes, compresses and writes, so disk I/O never stalls
 the network. Finished chunks reach the OS at once and the open chunk is closed every
-``--flush-interval`` seconds, so a SIGKILL loses at most that much; SIGTERM/SIGINT or
-the end of ``--duration``/``--count`` finish the file (index and summary).
+``--flush-interval`` seconds, so a SIGKILL loses at most that much from the file (and
+with ``--history`` a restarted recorder gets it back from the publishers, camera frames
+excepted); SIGTERM/SIGINT or the end of ``--duration``/``--count`` write what is queued
+and finish the file (index and summary). A write error is logged and retried, never a
+crash; what waits for the loop is bounded (:data:`MAX_QUEUED_BYTES`).
 """
 
 from __future__ import annotations
@@ -108,9 +111,7 @@ def settings_from_args(args: argparse.Namespace) -> RecorderSettings:
 def run(node: Node, args: argparse.Namespace) -> int:
     recorder = Recorder(settings_from_args(args))
     last_warning = [0.0]
-
     last_error = [0.0, 0]  # when the last write error was logged, the unwritten count then
-
     queue, queue_lock = _Queue(), threading.Lock()
 
     def handle(key: str, payload: bytes, wall_ns: int) -> None:
