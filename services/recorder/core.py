@@ -34,12 +34,12 @@ Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
   exceed the limit by up to one chunk) or by recorded duration (simulated seconds).
   With rotation on, files are ``<stem>_000.mcap``, ``<stem>_001.mcap`` …; without, the
   output is exactly the name given. An existing file is never overwritten.
-* **A recording is capped on disk by default**, as rosbag2's ``--max-bag-size`` and
-  ``--max-bag-files`` do: a file is closed at :data:`DEFAULT_FILE_BYTES` even without
-  rotation (the next one is ``<stem>_001.mcap``), and a recording keeps at most
-  :data:`DEFAULT_MAX_FILES` files, deleting its oldest closed file to open a new one.
-  So a recording never holds much more than ``max_files × file size`` (a lockstep run
-  with images writes about 2 GB in 5 minutes).
+* **A recording is capped on disk by default** (a lockstep run with images writes about
+  2 GB in 5 minutes): a file is closed at :data:`DEFAULT_FILE_BYTES` even without
+  rotation (the next one is ``<stem>_001.mcap``), as rosbag2's ``--max-bag-size`` splits,
+  and a recording's files together stay within :data:`DEFAULT_TOTAL_BYTES`: to open a new
+  file, room for a whole one is made by deleting the oldest (an earlier life's first),
+  as rosbag2's circular logging does. Files exceed their size by up to a chunk.
 * **A write error is not a crash.** An ``OSError`` while opening, writing or closing a
   file (the folder made read-only, a full disk) abandons that file as a crash would
   (readable up to its last closed chunk), counts the messages it could not write
@@ -89,7 +89,7 @@ PER_FRAME = (Clock, JointState, GroundTruth, Frame, TargetObservation, JointComm
 RESET_S = 1.0
 DEFAULT_CHUNK = 1024 * 1024
 DEFAULT_FILE_BYTES = 512 * 1024 * 1024
-DEFAULT_MAX_FILES = 8
+DEFAULT_TOTAL_BYTES = 4 * 1024**3
 RETRY_S = 1.0
 PRIOR_S = 10.0  # history comes first: compare with the previous file only this long
 PRIOR_SMALL = 16 * 1024 * 1024  # a last file smaller than this: read the one before too
@@ -132,7 +132,7 @@ class RecorderSettings:
     image_every: int = 1
     # The cap on disk, whether or not the recording rotates (see the module docstring).
     file_bytes: int = DEFAULT_FILE_BYTES
-    max_files: int = DEFAULT_MAX_FILES
+    max_total_bytes: int = DEFAULT_TOTAL_BYTES
 
     def __post_init__(self) -> None:
         if self.image_every < 1:
@@ -143,9 +143,11 @@ class RecorderSettings:
             raise ConfigError(f"max_seconds must be positive, got {self.max_seconds}")
         if self.chunk_size <= 0:
             raise ConfigError(f"chunk_size must be positive, got {self.chunk_size}")
-        if self.file_bytes <= 0 or self.max_files <= 0:
-            raise ConfigError(f"file_bytes and max_files must be positive, got {self.file_bytes} "
-                              f"and {self.max_files}")
+        if self.file_bytes <= 0:
+            raise ConfigError(f"file_bytes must be positive, got {self.file_bytes}")
+        if self.max_total_bytes < self.split_bytes:
+            raise ConfigError(f"the cap on a recording ({self.max_total_bytes} bytes) must be at "
+                              f"least the size of one file ({self.split_bytes} bytes)")
         if self.output.suffix != ".mcap":
             raise ConfigError(f"output {self.output} must end in .mcap")
 
@@ -188,7 +190,7 @@ class Recorder:
     skipped: Counter[str] = field(default_factory=Counter)  # images left out by image_every
     unwritten: Counter[str] = field(default_factory=Counter)  # lost to write errors
     closed_files: list[Path] = field(default_factory=list)
-    deleted_files: list[Path] = field(default_factory=list)  # the oldest, over max_files
+    deleted_files: list[Path] = field(default_factory=list)  # the oldest, over max_total_bytes
     duplicates: Counter[str] = field(default_factory=Counter)  # already in the previous file
     write_errors: int = 0
     last_drop: str = ""
@@ -375,11 +377,12 @@ class Recorder:
         return self._file
 
     def _make_room(self) -> None:
-        """Delete the oldest files of this recording until a new one keeps it within
-        ``max_files`` (an earlier life's first, then this one's closed files)."""
+        """Delete the oldest files of this recording until a whole new one fits within
+        ``max_total_bytes`` (an earlier life's first, then this one's closed files)."""
         while True:
             kept = self._earlier + [p for p in self.closed_files if p not in self.deleted_files]
-            if len(kept) < self.settings.max_files:
+            used = sum(p.stat().st_size for p in kept if p.exists())
+            if not kept or used + self.settings.split_bytes <= self.settings.max_total_bytes:
                 return
             oldest = kept[0]
             oldest.unlink(missing_ok=True)

@@ -26,13 +26,12 @@ from escher.errors import ConfigError, EscherError
 from escher.argtypes import positive_float, positive_int
 from escher.node import Node
 
-from .core import DEFAULT_CHUNK, DEFAULT_FILE_BYTES, DEFAULT_MAX_FILES, RETRY_S, Recorder, RecorderSettings
+from .core import DEFAULT_CHUNK, DEFAULT_FILE_BYTES, DEFAULT_TOTAL_BYTES, RETRY_S, Recorder, RecorderSettings
 
 CAP_HELP = (f"On disk a recording is capped by default: a file is closed at {DEFAULT_FILE_BYTES // 2**20} MiB "
-            f"(--max-bytes), and at most {DEFAULT_MAX_FILES} files are kept (--max-files), the oldest "
-            f"deleted to open a new one, so a recording takes at most about "
-            f"{DEFAULT_MAX_FILES * DEFAULT_FILE_BYTES // 2**30} GiB (rosbag2's --max-bag-size and "
-            "--max-bag-files). A write error (a read-only folder, a full disk) is logged in one line, "
+            f"(--max-bytes), and a recording's files together stay within "
+            f"{DEFAULT_TOTAL_BYTES // 2**30} GiB (--max-total-bytes): the oldest are deleted to make room "
+            "for a new file, as rosbag2's --max-bag-size and circular logging do. A write error (a read-only folder, a full disk) is logged in one line, "
             f"the messages meanwhile counted as unwritten, and retried with a new file every {RETRY_S:g} s.")
 
 
@@ -64,9 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser, *, keys_flag: bool = True) ->
                         help="rotate after a file reaches N bytes, files numbered from _000 (default: "
                              f"without rotation a file is still closed at {DEFAULT_FILE_BYTES} bytes, "
                              f"{DEFAULT_FILE_BYTES // 2**20} MiB, and the next is <stem>_001.mcap)")
-    parser.add_argument("--max-files", type=positive_int, default=DEFAULT_MAX_FILES, metavar="N",
-                        help=f"keep at most N files of the recording, deleting the oldest (default "
-                             f"{DEFAULT_MAX_FILES})")
+    parser.add_argument("--max-total-bytes", type=positive_int, default=DEFAULT_TOTAL_BYTES, metavar="N",
+                        help="keep the recording's files within N bytes together, deleting the oldest "
+                             f"(default {DEFAULT_TOTAL_BYTES}, {DEFAULT_TOTAL_BYTES // 2**30} GiB)")
     parser.add_argument("--max-seconds", type=positive_float,
                         help="rotate after a file spans S seconds of recorded (message) time")
     parser.add_argument("--chunk-size", type=positive_int, default=DEFAULT_CHUNK,
@@ -104,7 +103,7 @@ def settings_from_args(args: argparse.Namespace) -> RecorderSettings:
         chunk_size=args.chunk_size,
         image_every=args.image_every,
         epoch_ns=None if args.epoch is None else round(args.epoch * 1e9),
-        max_files=args.max_files,
+        max_total_bytes=args.max_total_bytes,
     )
 
 
@@ -127,8 +126,8 @@ def run(node: Node, args: argparse.Namespace) -> int:
         ok = recorder.add(key, payload, wall_ns)
         report_writes(recorder.write_errors != errors)
         if len(recorder.deleted_files) != deleted:
-            node.log.info("deleted %s: the recording keeps at most %d files (--max-files)",
-                          recorder.deleted_files[-1], recorder.settings.max_files)
+            node.log.info("deleted %s: the recording keeps within %d bytes (--max-total-bytes)",
+                          recorder.deleted_files[-1], recorder.settings.max_total_bytes)
         if ok:
             node.stats.received[key] += 1
             if recorder.gaps[key] != gaps:

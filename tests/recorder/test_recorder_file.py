@@ -118,7 +118,7 @@ def test_invalid_payloads_are_dropped_and_counted(tmp_path: Path):
 def test_rotation_by_size_closes_complete_files(tmp_path: Path):
     frames = [frame("left", 0.1 * i, i) for i in range(30)]
     items = [(f"escher/{HEAD}/plant/camera/left", f) for f in frames]
-    recorder = record(tmp_path / "rot.mcap", items, max_bytes=8_000, chunk_size=2_000, max_files=100)
+    recorder = record(tmp_path / "rot.mcap", items, max_bytes=8_000, chunk_size=2_000)
     files = recorder.closed_files
     assert len(files) >= 3
     assert [p.name for p in files] == [f"rot_{i:03d}.mcap" for i in range(len(files))]
@@ -216,23 +216,27 @@ def test_only_the_plants_clock_key_starts_a_new_file(tmp_path: Path):
 
 def test_a_recording_is_capped_on_disk_by_default(tmp_path: Path):
     """Without any flag a file is closed at its size cap and the next one opened (the
-    output keeps its exact name, as without rotation), and a recording keeps at most
-    ``max_files`` files, deleting its oldest: nothing grows without bound."""
-    from escher.services.recorder.core import DEFAULT_FILE_BYTES, DEFAULT_MAX_FILES
+    output keeps its exact name, as without rotation), and a recording's files together
+    stay within their cap, the oldest deleted to make room: nothing grows without bound."""
+    from escher.services.recorder.core import DEFAULT_FILE_BYTES, DEFAULT_TOTAL_BYTES
 
     defaults = RecorderSettings(output=tmp_path / "d.mcap")
-    assert (defaults.file_bytes, defaults.max_files) == (DEFAULT_FILE_BYTES, DEFAULT_MAX_FILES)
-    assert DEFAULT_FILE_BYTES * DEFAULT_MAX_FILES <= 8 * 2**30
-    frames = [(f"escher/{HEAD}/plant/camera/left", frame("left", 0.1 * i, i)) for i in range(40)]
-    recorder = record(tmp_path / "cap.mcap", frames, file_bytes=8_000, chunk_size=2_000, max_files=3)
-    on_disk = sorted(p.name for p in tmp_path.glob("cap*.mcap"))
-    assert len(recorder.closed_files) > 5 and recorder.closed_files[0].name == "cap.mcap"
-    assert recorder.closed_files[1].name == "cap_001.mcap"
-    assert on_disk == sorted(p.name for p in recorder.closed_files[-3:]) == sorted(p.name for p in recorder.files)
-    assert recorder.deleted_files == recorder.closed_files[:-3]
-    assert sum(p.stat().st_size for p in tmp_path.glob("cap*.mcap")) <= 3 * (8_000 + 2 * 4_000)
+    assert (defaults.file_bytes, defaults.max_total_bytes) == (DEFAULT_FILE_BYTES, DEFAULT_TOTAL_BYTES)
+    assert DEFAULT_FILE_BYTES <= DEFAULT_TOTAL_BYTES <= 8 * 2**30
+    frames = [(f"escher/{HEAD}/plant/camera/left", frame("left", 0.1 * i, i)) for i in range(60)]
+    cap = 30_000
+    recorder = record(tmp_path / "cap.mcap", frames, file_bytes=8_000, chunk_size=2_000, max_total_bytes=cap)
+    closed = recorder.closed_files
+    assert len(closed) > 6 and [p.name for p in closed[:2]] == ["cap.mcap", "cap_001.mcap"]
+    on_disk = sorted(tmp_path.glob("cap*.mcap"))
+    assert on_disk == sorted(recorder.files) == sorted(p for p in closed if p not in recorder.deleted_files)
+    assert recorder.deleted_files == closed[:len(recorder.deleted_files)] and len(on_disk) >= 2
+    # each file may pass its size by up to one message (about 3.2 kB here) and its summary
+    assert sum(p.stat().st_size for p in on_disk) <= cap + 6_000
     kept = [r.payload for p in recorder.files for r in read_messages(p, Report(p))]
     assert kept == [codec.encode(f) for _, f in frames][-len(kept):], "the newest, in order"
+    with pytest.raises(ConfigError, match="at least the size of one file"):
+        RecorderSettings(output=tmp_path / "e.mcap", max_bytes=10**6, max_total_bytes=10**5)
 
 
 def test_a_write_error_abandons_the_file_and_retries_with_a_new_one(tmp_path: Path, monkeypatch):
@@ -246,8 +250,7 @@ def test_a_write_error_abandons_the_file_and_retries_with_a_new_one(tmp_path: Pa
     clock = [(f"escher/{HEAD}/clock", Clock(t=0.1 * i, frame=i, clock="lockstep", period=0.1, wall=0.0))
              for i in range(40)]
     payloads = [(k, codec.encode(m)) for k, m in clock]
-    recorder = Recorder(RecorderSettings(output=folder / "w.mcap", max_seconds=0.5, epoch_ns=10**12,
-                                         max_files=100))
+    recorder = Recorder(RecorderSettings(output=folder / "w.mcap", max_seconds=0.5, epoch_ns=10**12))
     wall = [10**12]
 
     def add(i: int, step_s: float = 0.001) -> bool:

@@ -75,7 +75,7 @@ def test_sigkill_loses_at_most_the_open_chunk(router, tmp_path: Path):
     name = "rec-kill"
     out = tmp_path / "k.mcap"
     proc = subprocess.Popen(
-        recorder_command("record", "-o", str(out), "--chunk-size", "4000", "--max-bytes", "30000", "--max-files", "100",
+        recorder_command("record", "-o", str(out), "--chunk-size", "4000", "--max-bytes", "30000",
                          "--flush-interval", "0", "--name", name, f"escher/{router.head}/**"),
         env=router.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     bus = router.client()
