@@ -1,5 +1,7 @@
 """SIGKILL the recorder mid-run: what it had written survives up to its open chunk, the
-launcher restarts it, and the new life records in the next file of the sequence.
+launcher restarts it, and the new life records in the next file of the sequence, starting
+with what publishers kept of the recent past: its open chunk and the outage are recovered,
+and nothing is written twice.
 
 tests/recorder/test_recorder_service.py shows a killed recorder's files read up to the
 last full chunk; this is the same fault inside a running head under the launcher, with
@@ -24,7 +26,7 @@ CHUNK = 65536
 
 
 @pytest.mark.timeout(300)
-def test_a_killed_recorder_loses_at_most_its_open_chunk_and_goes_on(stack: HeadStack):
+def test_a_killed_recorder_loses_nothing_publishers_keep_and_goes_on(stack: HeadStack):
     stack.recorder_args = f"--chunk-size {CHUNK} --flush-interval 0"
     stack.up()
     probe = Probe(stack.bus, stack.head)
@@ -84,12 +86,16 @@ def test_a_killed_recorder_loses_at_most_its_open_chunk_and_goes_on(stack: HeadS
         start = ref.index(payloads[0])
         overlap = min(len(payloads), len(ref) - start)
         assert overlap > 30 and ref[start:start + overlap] == payloads[:overlap], key
-    # What nobody recorded: the open chunk, and what was published while no recorder ran.
+    # The open chunk and what was published while no recorder ran came back as history
+    # (publishers keep their last escher.node.HISTORY messages per key): nothing heard is
+    # missing, and what the killed file holds was not written again.
     recorded = set(life1) | set(life2)
-    outage = [item for item in heard[len(received):] if item not in recorded]
+    missing = [item for item in heard if item not in recorded]
+    assert not missing, f"{len(missing)} messages never recorded, e.g. {missing[0][0]}"
+    assert not set(life1) & set(life2), "written twice"
+    outage = heard[len(received):restarted_at]
     frames = lambda items: sum(k.endswith("/clock") for k, _ in items)
-    print(f"recorder kill: {len(life1)} messages survived in run_000.mcap; the open chunk lost "
+    print(f"recorder kill: {len(life1)} messages survived in run_000.mcap; its open chunk held "
           f"{len(lost)} messages ({lost_bytes} B of a {CHUNK} B chunk); {len(outage)} messages "
-          f"({frames(outage)} frames) were published while no recorder ran (of "
-          f"{restarted_at - len(received)} before ps saw it healthy); {len(life2)} recorded in "
-          "run_001.mcap")
+          f"({frames(outage)} frames) were published before ps saw the new life healthy; all of "
+          f"them are among the {len(life2)} recorded in run_001.mcap")
