@@ -5,22 +5,47 @@ deployment) and writes each valid payload through :class:`~.core.Recorder` (layo
 :mod:`.mcapio`). Zenoh callbacks only stamp the receive time and hand the payload to
 the node's spin thread, which decodes, compresses and writes, so disk I/O never stalls
 the network. Finished chunks reach the OS at once and the open chunk is closed every
-``--flush-interval`` seconds, so a SIGKILL loses at most that much; SIGTERM/SIGINT or
-the end of ``--duration``/``--count`` finish the file (index and summary).
+``--flush-interval`` seconds, so a SIGKILL loses at most that much from the file (and
+with ``--history`` a restarted recorder gets it back from the publishers, camera frames
+excepted); SIGTERM/SIGINT or the end of ``--duration``/``--count`` write what is queued
+and finish the file (index and summary). A write error is logged and retried, never a
+crash; what waits for the loop is bounded (:data:`MAX_QUEUED_BYTES`).
 """
 
 from __future__ import annotations
 
 import argparse
+import threading
 import time
+from collections import Counter
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
-from escher.errors import ConfigError
+from escher.errors import ConfigError, EscherError
 from escher.argtypes import positive_float, positive_int
 from escher.node import Node
 
-from .core import DEFAULT_CHUNK, Recorder, RecorderSettings
+from .core import DEFAULT_CHUNK, DEFAULT_FILE_BYTES, DEFAULT_TOTAL_BYTES, RETRY_S, Recorder, RecorderSettings
+
+CAP_HELP = (f"On disk a recording is capped by default: a file is closed at {DEFAULT_FILE_BYTES // 2**20} MiB "
+            f"(--max-bytes), and a recording's files together stay within "
+            f"{DEFAULT_TOTAL_BYTES // 2**30} GiB (--max-total-bytes): the oldest are deleted to make room "
+            "for a new file, as rosbag2's --max-bag-size and circular logging do. A write error (a read-only folder, a full disk) is logged in one line, "
+            f"the messages meanwhile counted as unwritten, and retried with a new file every {RETRY_S:g} s.")
+
+
+# What may wait for the spin thread: a recorder that cannot keep up (a slow disk) drops
+# and counts what comes on top ("behind"), instead of growing without bound.
+MAX_QUEUED_BYTES = 256 * 2**20
+
+
+@dataclass
+class _Queue:
+    bytes: int = 0
+    behind: Counter[str] = field(default_factory=Counter)
+    reported: int = 0
+    reported_at: float = -1e9
 
 
 def default_output() -> Path:
@@ -34,7 +59,13 @@ def add_arguments(parser: argparse.ArgumentParser, *, keys_flag: bool = True) ->
     if keys_flag:
         parser.add_argument("--keys", nargs="+", metavar="KEYEXPR", default=None,
                             help="absolute key expressions to record (default escher/**)")
-    parser.add_argument("--max-bytes", type=positive_int, help="rotate after a file reaches N bytes")
+    parser.add_argument("--max-bytes", type=positive_int,
+                        help="rotate after a file reaches N bytes, files numbered from _000 (default: "
+                             f"without rotation a file is still closed at {DEFAULT_FILE_BYTES} bytes, "
+                             f"{DEFAULT_FILE_BYTES // 2**20} MiB, and the next is <stem>_001.mcap)")
+    parser.add_argument("--max-total-bytes", type=positive_int, default=DEFAULT_TOTAL_BYTES, metavar="N",
+                        help="keep the recording's files within N bytes together, deleting the oldest "
+                             f"(default {DEFAULT_TOTAL_BYTES}, {DEFAULT_TOTAL_BYTES // 2**30} GiB)")
     parser.add_argument("--max-seconds", type=positive_float,
                         help="rotate after a file spans S seconds of recorded (message) time")
     parser.add_argument("--chunk-size", type=positive_int, default=DEFAULT_CHUNK,
@@ -45,6 +76,11 @@ def add_arguments(parser: argparse.ArgumentParser, *, keys_flag: bool = True) ->
                         help="log-time epoch, Unix s (default: wall clock at the first message minus its t)")
     parser.add_argument("--image-every", type=positive_int, default=1, metavar="N",
                         help="keep only camera frames whose index is a multiple of N (default 1: all)")
+    parser.add_argument("--history", action=argparse.BooleanOptionalAction, default=True,
+                        help="first take what publishers keep of the recent past (their last "
+                             "samples, not camera frames), so a restarted recorder recovers what was "
+                             "published while it was down; what its previous file holds is not "
+                             "written twice (default on)")
     parser.add_argument("--duration", type=positive_float, help="stop after S wall seconds")
     parser.add_argument("--count", type=positive_int, help="stop after N recorded messages")
     parser.add_argument("--name", default="recorder", help="service name (default recorder)")
@@ -67,20 +103,38 @@ def settings_from_args(args: argparse.Namespace) -> RecorderSettings:
         chunk_size=args.chunk_size,
         image_every=args.image_every,
         epoch_ns=None if args.epoch is None else round(args.epoch * 1e9),
+        max_total_bytes=args.max_total_bytes,
     )
 
 
 def run(node: Node, args: argparse.Namespace) -> int:
     recorder = Recorder(settings_from_args(args))
     last_warning = [0.0]
+    last_error = [0.0, 0]  # when the last write error was logged, the unwritten count then
+    queue, queue_lock = _Queue(), threading.Lock()
 
     def handle(key: str, payload: bytes, wall_ns: int) -> None:
-        gaps = recorder.gaps[key]
-        if recorder.add(key, payload, wall_ns):
+        with queue_lock:
+            queue.bytes -= len(payload)
+            behind = sum(queue.behind.values())
+        if behind != queue.reported and time.monotonic() - queue.reported_at >= 1.0:
+            queue.reported, queue.reported_at = behind, time.monotonic()
+            node.log.warning("behind: %d messages not recorded so far, over %d MiB were waiting to "
+                             "be written", behind, MAX_QUEUED_BYTES // 2**20)
+        gaps, errors, unwritten = recorder.gaps[key], recorder.write_errors, recorder.unwritten[key]
+        deleted = len(recorder.deleted_files)
+        ok = recorder.add(key, payload, wall_ns)
+        report_writes(recorder.write_errors != errors)
+        if len(recorder.deleted_files) != deleted:
+            node.log.info("deleted %s: the recording keeps within %d bytes (--max-total-bytes)",
+                          recorder.deleted_files[-1], recorder.settings.max_total_bytes)
+        if ok:
             node.stats.received[key] += 1
             if recorder.gaps[key] != gaps:
                 node.log.warning("lost upstream: %s", recorder.last_gap)
             return
+        if recorder.unwritten[key] != unwritten:
+            return  # not written (a write error), not invalid: counted in unwritten
         node.stats.dropped[key] += 1
         now = time.monotonic()
         if now - last_warning[0] >= 1.0:  # at most one warning a second, with the total
@@ -88,38 +142,74 @@ def run(node: Node, args: argparse.Namespace) -> int:
             node.log.warning("dropped %s (%d dropped so far)", recorder.last_drop,
                              sum(recorder.dropped.values()))
 
+    def report_writes(failed: bool) -> None:
+        """One line per write error (at most one a second), one when writing works again."""
+        total = sum(recorder.unwritten.values())
+        now = time.monotonic()
+        if failed and now - last_error[0] >= 1.0:
+            last_error[0] = now
+            node.log.error("cannot write %s; retrying every %g s (%d messages unwritten so far)",
+                           recorder.last_write_error, RETRY_S, total)
+        elif not recorder.failing and last_error[1] != total:
+            node.log.info("writing again, to %s (%d messages were not written)", recorder.current, total)
+        if not recorder.failing:
+            last_error[1] = total
+
     def on_sample(key: str, payload: bytes) -> None:
         wall_ns = time.time_ns()  # the Zenoh thread only stamps and hands over
+        with queue_lock:
+            if queue.bytes + len(payload) > MAX_QUEUED_BYTES:
+                queue.behind[key] += 1  # counted; logged from the spin thread
+                return
+            queue.bytes += len(payload)
         node.post(lambda: handle(key, payload, wall_ns))
 
     def get_config():
         return "recording", {
             "messages": recorder.messages, "dropped": sum(recorder.dropped.values()),
-            "gaps": sum(recorder.gaps.values()),
+            "gaps": sum(recorder.gaps.values()), "unwritten": sum(recorder.unwritten.values()),
+            "duplicates": sum(recorder.duplicates.values()), "behind": sum(queue.behind.values()),
+            "write_error": recorder.last_write_error if recorder.failing else "",
             "files": len(recorder.files), "file": str(recorder.current or ""),
         }
 
     def set_config(mode, params):
         raise ValueError("the recorder's settings are fixed at start (its flags)")
 
-    handles = [node.bus.subscribe(expr, on_sample) for expr in recorder.settings.keys]
+    # Not named ``handles``: the loop below must not rebind ``handle``, which the posts
+    # still queued at stop call.
+    subscriptions = [node.bus.subscribe(expr, on_sample, history=args.history)
+                     for expr in recorder.settings.keys]
+    if args.history:
+        try:
+            prior = recorder.load_prior()
+        except (OSError, EscherError) as exc:  # history then may be written twice: say so
+            node.log.warning("cannot read the previous file (%s): history may be recorded twice", exc)
+        else:
+            if prior:
+                node.log.info("continuing after %s: what it holds is not written again",
+                              ", ".join(map(str, prior)))
     node.serve_config(get_config, set_config)
     node.ready()
     node.log.info("recording %s to %s", " ".join(recorder.settings.keys), recorder.next_path)
     try:
-        _spin(node, args, recorder)
+        _spin(node, args, recorder, report_writes)
     finally:
-        for handle in handles:
-            handle.undeclare()
+        for subscription in subscriptions:
+            subscription.undeclare()
         _drain(node)
+        errors = recorder.write_errors
         files = recorder.close()
-    node.log.info("wrote %d messages to %s; dropped %d invalid; %d lost upstream", recorder.messages,
-                  ", ".join(map(str, files)) or "no file (nothing received)",
-                  sum(recorder.dropped.values()), sum(recorder.gaps.values()))
+        if recorder.write_errors != errors:
+            node.log.error("cannot finish %s", recorder.last_write_error)
+    node.log.info("wrote %d messages to %s; dropped %d invalid; %d lost upstream; %d unwritten",
+                  recorder.messages, ", ".join(map(str, files)) or "no file (nothing received)",
+                  sum(recorder.dropped.values()), sum(recorder.gaps.values()),
+                  sum(recorder.unwritten.values()))
     return 0
 
 
-def _spin(node: Node, args: argparse.Namespace, recorder: Recorder) -> None:
+def _spin(node: Node, args: argparse.Namespace, recorder: Recorder, report_writes) -> None:
     start = time.monotonic()
     flush = args.flush_interval if args.flush_interval and args.flush_interval > 0 else None
     next_flush = start + (flush or 0.0)
@@ -135,7 +225,9 @@ def _spin(node: Node, args: argparse.Namespace, recorder: Recorder) -> None:
         if node.spin(done, timeout=max(step, 0.001)) and done is not None:
             return
         if flush is not None and time.monotonic() >= next_flush:
+            errors = recorder.write_errors
             recorder.flush()
+            report_writes(recorder.write_errors != errors)
             next_flush = time.monotonic() + flush
 
 

@@ -16,6 +16,8 @@ from escher.services.recorder.read import Report, read_messages
 from mcap.reader import make_reader
 from recorder_samples import HEAD, frame, record, samples
 
+from escher.services.recorder.core import Recorder, RecorderSettings
+
 from escher.errors import ConfigError
 
 EPOCH = 1_000_000_000_000
@@ -189,3 +191,98 @@ def test_a_restarted_rotating_recorder_continues_after_the_files_there(tmp_path:
     assert second.closed_files == [tmp_path / "r_008.mcap"]
     assert (tmp_path / "r_007.mcap").read_bytes() == b"precious"
     assert len(list(read_messages(second.closed_files[0], Report(second.closed_files[0])))) == 3
+
+
+def test_only_the_plants_clock_key_starts_a_new_file(tmp_path: Path):
+    """A Clock (or JointState, GroundTruth) whose stamp goes back on any other key is a
+    message like any other: 50 of them used to make 51 files. The plant's clock key,
+    ``escher/<head>/clock``, going back still starts a new run's file."""
+    def clock(t: float, i: int) -> Clock:
+        return Clock(t=t, frame=i, clock="lockstep", period=0.1, wall=0.0)
+
+    p = f"escher/{HEAD}/"
+    forged = [(p + ("plant/truth" if i % 3 else "vision/left/target"), clock(1000.0 - 10.0 * i, i))
+              for i in range(50)]
+    joints = samples()[1]
+    assert joints[0] == p + "plant/joints"
+    back = [(p + "plant/joints", joints[1].model_copy(update={"t": t})) for t in (900.0, 5.0, 800.0)]
+    recorder = record(tmp_path / "forged.mcap", [(p + "clock", clock(1000.0, 0)), *forged, *back],
+                      max_bytes=10**9)
+    assert len(recorder.closed_files) == 1 and recorder.messages == 54
+    run = [(p + "clock", clock(0.5 * i, i)) for i in range(5)]
+    restarted = record(tmp_path / "restart.mcap", run + forged[:3] + run, max_bytes=10**9)
+    assert len(restarted.closed_files) == 2
+
+
+def test_a_recording_is_capped_on_disk_by_default(tmp_path: Path):
+    """Without any flag a file is closed at its size cap and the next one opened (the
+    output keeps its exact name, as without rotation), and a recording's files together
+    stay within their cap, the oldest deleted to make room: nothing grows without bound."""
+    from escher.services.recorder.core import DEFAULT_FILE_BYTES, DEFAULT_TOTAL_BYTES
+
+    defaults = RecorderSettings(output=tmp_path / "d.mcap")
+    assert (defaults.file_bytes, defaults.max_total_bytes) == (DEFAULT_FILE_BYTES, DEFAULT_TOTAL_BYTES)
+    assert DEFAULT_FILE_BYTES <= DEFAULT_TOTAL_BYTES <= 8 * 2**30
+    frames = [(f"escher/{HEAD}/plant/camera/left", frame("left", 0.1 * i, i)) for i in range(60)]
+    cap = 30_000
+    recorder = record(tmp_path / "cap.mcap", frames, file_bytes=8_000, chunk_size=2_000, max_total_bytes=cap)
+    closed = recorder.closed_files
+    assert len(closed) > 6 and [p.name for p in closed[:2]] == ["cap.mcap", "cap_001.mcap"]
+    on_disk = sorted(tmp_path.glob("cap*.mcap"))
+    assert on_disk == sorted(recorder.files) == sorted(p for p in closed if p not in recorder.deleted_files)
+    assert recorder.deleted_files == closed[:len(recorder.deleted_files)] and len(on_disk) >= 2
+    # each file may pass its size by up to one message (about 3.2 kB here) and its summary
+    assert sum(p.stat().st_size for p in on_disk) <= cap + 6_000
+    kept = [r.payload for p in recorder.files for r in read_messages(p, Report(p))]
+    assert kept == [codec.encode(f) for _, f in frames][-len(kept):], "the newest, in order"
+    with pytest.raises(ConfigError, match="at least the size of one file"):
+        RecorderSettings(output=tmp_path / "e.mcap", max_bytes=10**6, max_total_bytes=10**5)
+
+
+def test_a_write_error_abandons_the_file_and_retries_with_a_new_one(tmp_path: Path, monkeypatch):
+    """The output folder replaced mid-run (so no new file can be made there), then a full
+    disk on the open file: each error abandons the file, counts what could not be written,
+    raises nothing, and a retry after RETRY_S writes to a new file once writing works."""
+    from escher.services.recorder import mcapio
+    from escher.services.recorder.core import RETRY_S
+
+    folder = tmp_path / "out"
+    clock = [(f"escher/{HEAD}/clock", Clock(t=0.1 * i, frame=i, clock="lockstep", period=0.1, wall=0.0))
+             for i in range(40)]
+    payloads = [(k, codec.encode(m)) for k, m in clock]
+    recorder = Recorder(RecorderSettings(output=folder / "w.mcap", max_seconds=0.5, epoch_ns=10**12))
+    wall = [10**12]
+
+    def add(i: int, step_s: float = 0.001) -> bool:
+        wall[0] += int(step_s * 1e9)
+        return recorder.add(*payloads[i], wall_ns=wall[0])
+
+    assert all(add(i) for i in range(5))  # w_000.mcap holds 0..4
+    folder.rename(tmp_path / "moved")
+    folder.write_bytes(b"")  # the folder is now a file: w_001.mcap cannot be made
+    assert not add(5) and recorder.failing and "w_001.mcap" in recorder.last_write_error
+    assert not add(6) and recorder.write_errors == 1, "no new attempt before RETRY_S"
+    assert not add(7, RETRY_S) and recorder.write_errors == 2, "retried, failed again"
+    folder.unlink()
+    (tmp_path / "moved").rename(folder)
+    assert add(8, RETRY_S) and not recorder.failing  # retried: works again
+    assert all(add(i) for i in range(9, 12))
+    real_write = mcapio._DirectFile.write
+
+    def full(self, data):  # the disk is full
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(mcapio._DirectFile, "write", full)
+    recorder.flush(wall[0])
+    assert recorder.failing and "No space left" in recorder.last_write_error
+    monkeypatch.setattr(mcapio._DirectFile, "write", real_write)
+    assert not add(12)  # within RETRY_S of the error: counted, not written
+    assert all(add(i, RETRY_S) for i in range(13, 40))
+    files = recorder.close()
+    assert recorder.unwritten == {payloads[0][0]: 4}
+    assert recorder.messages == 40 - 4
+    written = [(p, Report(p)) for p in files]
+    read = {r.payload for p, report in written for r in read_messages(p, report)}
+    lost_in_full_file = {payloads[i][1] for i in range(8, 12)} - read  # its open chunk never reached disk
+    assert read | lost_in_full_file | {payloads[i][1] for i in (5, 6, 7, 12)} == {p for _, p in payloads}
+    assert [report.complete for _, report in written].count(False) == 1  # only the abandoned one

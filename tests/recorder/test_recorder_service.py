@@ -18,7 +18,7 @@ import pytest
 from escher.schemas import codec
 from escher.services.recorder import service
 from escher.services.recorder.read import Report, read_messages
-from escher_support import escher_command, wait_for_token
+from escher_support import escher_command, poll_until, wait_for_token
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader, make_reader
 from recorder_samples import HEAD, frame, samples
@@ -189,3 +189,246 @@ def test_the_real_plant_is_recorded_bit_exact(router, tmp_path: Path):
         if (r.key, message.frame) in heard:
             assert heard[(r.key, message.frame)] == r.payload
     assert len(heard) >= 6
+
+
+class _StopWhenReady(Node):
+    """A node that, as soon as the service is ready, receives ``burst`` and is told to stop,
+    all before its loop has handled any of it: stopped while behind, deterministically."""
+
+    burst: list[tuple[str, bytes]] = []
+
+    def ready(self) -> None:
+        super().ready()
+        publisher = self.bus.attach()
+        for key, payload in self.burst:
+            publisher.put(key, payload)
+        self.request_stop()
+
+
+def test_stopping_with_messages_queued_writes_them_and_finishes_the_file(tmp_path: Path):
+    """Ctrl-C, SIGTERM or `escher down` while the recorder is behind: what is queued is
+    written and the file gets its footer and index (it used to crash with a TypeError)."""
+    items = [(k, codec.encode(m)) for k, m in samples()]
+    node = _StopWhenReady("recorder", HEAD, MemoryBus())
+    node.burst = items
+    path = tmp_path / "behind.mcap"
+    try:
+        code = service.run(node, service_args("-o", str(path), "--keys", f"escher/{HEAD}/**"))
+    finally:
+        node.close()
+    assert code == 0
+    report = Report(path)
+    assert [(r.key, r.payload) for r in read_messages(path, report)] == items
+    assert report.complete and not report.problems
+
+
+def test_an_unwritable_output_folder_is_one_line_retried_and_no_crash(router, tmp_path: Path):
+    """The output folder goes away mid-run (replaced by a file, so nothing can be made
+    there; a read-only folder is the same for a non-root recorder): the recorder logs one
+    line, no traceback, counts what it could not write, keeps its token, and once the
+    folder is back writes on into a new file; SIGTERM then exits 0."""
+    from escher.schemas.messages import Clock
+
+    head, name = router.head, "rec-ro"
+    folder = tmp_path / "out"
+    proc = subprocess.Popen(
+        recorder_command("record", "-o", str(folder / "ro.mcap"), "--max-seconds", "0.5",
+                         "--name", name, f"escher/{head}/**"),
+        env=router.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    bus = router.client()
+    sent = [0]
+
+    def put_clock() -> None:
+        i = sent[0]
+        sent[0] += 1
+        bus.put(f"escher/{head}/clock",
+                codec.encode(Clock(t=0.1 * i, frame=i, clock="lockstep", period=0.1, wall=0.0)))
+
+    def params() -> dict:
+        return query_config(bus, head, name).params
+
+    try:
+        assert wait_for_token(bus, f"escher/{head}/alive/{name}")
+        for _ in range(5):
+            put_clock()
+        wait_recorded(bus, head, name, 5)
+        folder.rename(tmp_path / "moved")
+        folder.write_bytes(b"")
+        for _ in range(3):
+            put_clock()  # the first of these needs a new file (0.5 s of recorded time)
+        poll_until(lambda: params()["unwritten"] >= 3, 20, "the recorder to count unwritten messages")
+        assert params()["write_error"]
+        folder.unlink()
+        (tmp_path / "moved").rename(folder)
+
+        def writes_again() -> bool:
+            put_clock()
+            return params()["messages"] > 5
+
+        poll_until(writes_again, 20, "the recorder to write again", poll=0.2)
+        assert wait_for_token(bus, f"escher/{head}/alive/{name}", timeout=1)
+        os.killpg(proc.pid, signal.SIGTERM)
+        code = proc.wait(10)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    err = proc.stderr.read()
+    assert code == 0, err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
+    errors = [line for line in err.splitlines() if "cannot write" in line]
+    assert 1 <= len(errors) <= 30 and f"{folder}/ro_001.mcap" in errors[0], err[-3000:]
+    assert "writing again" in err
+    files = sorted(folder.glob("ro_*.mcap"))
+    assert [f.name for f in files][:2] == ["ro_000.mcap", "ro_001.mcap"]
+    for path in files:
+        report = Report(path)
+        list(read_messages(path, report))
+        assert report.complete
+
+
+def _run_in_thread(node: Node, args: argparse.Namespace) -> tuple[threading.Thread, dict[str, int]]:
+    result: dict[str, int] = {}
+    thread = threading.Thread(target=lambda: result.setdefault("code", service.run(node, args)))
+    thread.start()
+    return thread, result
+
+
+def test_a_restarted_recorder_recovers_what_was_published_while_it_was_down(tmp_path: Path):
+    """Publishers keep their recent past and the recorder subscribes with history: what
+    was published while no recorder ran is in the next file, and what the previous file
+    holds is not written again (the real run() twice over the in-memory bus)."""
+    from escher.schemas import keys
+    from escher.schemas.messages import Clock
+
+    net = MemoryBus()
+    plant = Node("plant", HEAD, net.attach())
+    clock = plant.publisher(keys.CLOCK, Clock)
+    camera = plant.publisher(keys.camera("left"), type(frame("left", 0.0, 0)))
+    sent: list[bytes] = []
+
+    def tick() -> None:
+        i = len(sent)
+        message = Clock(t=0.1 * i, frame=i, clock="lockstep", period=0.1, wall=0.0)
+        clock.put(message)
+        camera.put(frame("left", 0.1 * i, i))  # camera frames are not kept: lost while down
+        sent.append(codec.encode(message))
+
+    out = tmp_path / "r.mcap"
+    argv = ["-o", str(out), "--max-seconds", "1000", "--keys", f"escher/{HEAD}/**"]
+    first = Node("recorder", HEAD, net.attach())
+    thread, result = _run_in_thread(first, service_args(*argv, "--count", "20"))  # 10 clocks, 10 frames
+    assert wait_for_token(plant.bus, f"escher/{HEAD}/alive/recorder", timeout=10)
+    for _ in range(10):
+        tick()
+    thread.join(20)
+    first.close()
+    assert result == {"code": 0}
+    for _ in range(10):
+        tick()  # nobody records these
+    second = Node("recorder", HEAD, net.attach())
+    # 10 clocks recovered (the other 10 kept are in r_000 already), then 5 live clocks and frames
+    thread, result = _run_in_thread(second, service_args(*argv, "--count", "20"))
+    assert wait_for_token(plant.bus, f"escher/{HEAD}/alive/recorder", timeout=10)
+    for _ in range(5):
+        tick()
+    thread.join(20)
+    second.close()
+    plant.close()
+    assert result == {"code": 0}
+    life1, life2 = (tmp_path / "r_000.mcap", tmp_path / "r_001.mcap")
+    clocks = [[r.payload for r in read_messages(p, Report(p)) if r.schema == "escher.Clock"] for p in (life1, life2)]
+    assert clocks[0] == sent[:10]
+    assert clocks[1] == sent[10:], "the outage recovered, nothing written twice"
+    frames = [codec.decode_any(r.payload).frame for r in read_messages(life2, Report(life2))
+              if r.schema == "escher.Frame"]
+    assert frames == [20, 21, 22, 23, 24]
+
+
+def test_a_killed_and_restarted_recorder_loses_nothing_kept_over_zenoh(router, tmp_path: Path):
+    """Over Zenoh, with a publisher that keeps its recent past (a Node's, as every service
+    has): SIGKILL the recorder once part of what it received is on disk (the rest, its open
+    chunk, is lost with it), publish on while it is down, restart it. The two files hold
+    every message published, each exactly once."""
+    from escher.schemas import keys
+    from escher.schemas.messages import Clock
+
+    head, name = router.head, "rec-back"
+    out = tmp_path / "back.mcap"
+
+    def start() -> subprocess.Popen:
+        return subprocess.Popen(
+            recorder_command("record", "-o", str(out), "--max-seconds", "10000", "--flush-interval", "0.2",
+                             "--name", name, f"escher/{head}/**"),
+            env=router.env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            start_new_session=True)
+
+    plant = Node("plant", head, router.client())
+    clock = plant.publisher(keys.CLOCK, Clock)
+    sent: list[bytes] = []
+
+    def tick(n: int) -> None:
+        for _ in range(n):
+            i = len(sent)
+            message = Clock(t=0.1 * i, frame=i, clock="lockstep", period=0.1, wall=0.0)
+            clock.put(message)
+            sent.append(codec.encode(message))
+
+    procs = [start()]
+    try:
+        assert wait_for_token(plant.bus, f"escher/{head}/alive/{name}")
+        tick(20)
+        first = tmp_path / "back_000.mcap"
+        poll_until(lambda: first.exists() and len(list(read_messages(first, Report(first)))) == 20, 20,
+                   "20 messages on disk")
+        tick(10)
+        wait_recorded(plant.bus, head, name, 30)
+        os.killpg(procs[0].pid, signal.SIGKILL)  # before its next flush, say: 10 in its open chunk
+        procs[0].wait(10)
+        assert wait_for_token(plant.bus, f"escher/{head}/alive/{name}", alive=False)
+        tick(30)  # published while no recorder runs
+        procs.append(start())
+        assert wait_for_token(plant.bus, f"escher/{head}/alive/{name}")
+        def handled(n: int):  # recorded, or dropped as already on disk
+            params = query_config(plant.bus, head, name).params
+            return params["messages"] + params.get("duplicates", 0) >= n and params
+
+        poll_until(lambda: handled(60), 20, "the 60 kept messages")
+        tick(10)
+        params = poll_until(lambda: handled(70), 20, "the 10 live ones")
+        on_disk = len(list(read_messages(first, Report(first))))
+        assert params["duplicates"] == on_disk >= 20 and params["messages"] == 70 - on_disk
+        os.killpg(procs[1].pid, signal.SIGTERM)
+        assert procs[1].wait(10) == 0, procs[1].stderr.read()[-3000:]
+    finally:
+        plant.close()
+        for proc in procs:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+    files = sorted(tmp_path.glob("back_*.mcap"))
+    assert [f.name for f in files] == ["back_000.mcap", "back_001.mcap"]
+    recorded = [r.payload for f in files for r in read_messages(f, Report(f)) if r.schema == "escher.Clock"]
+    assert sorted(recorded, key=lambda p: codec.decode_any(p).frame) == sent
+
+
+def test_a_recorder_that_falls_behind_drops_and_counts_instead_of_growing(tmp_path: Path, monkeypatch):
+    """What waits for the recorder's loop is bounded (MAX_QUEUED_BYTES): on top of it,
+    messages are dropped and counted as ``behind``, so memory cannot grow without bound
+    (a recorder stuck behind once grew past 1.39 GB)."""
+    items = [(k, codec.encode(m)) for k, m in samples()]
+    limit = sum(len(p) for _, p in items[:4])
+    monkeypatch.setattr(service, "MAX_QUEUED_BYTES", limit)
+    node = _StopWhenReady("recorder", HEAD, MemoryBus())
+    node.burst = items  # all arrive before the loop handles any
+    path = tmp_path / "behind.mcap"
+    try:
+        assert service.run(node, service_args("-o", str(path), "--keys", f"escher/{HEAD}/**")) == 0
+    finally:
+        node.close()
+    report = Report(path)
+    written = [(r.key, r.payload) for r in read_messages(path, report)]
+    assert written == items[:len(written)] and 4 <= len(written) < len(items)
+    assert report.complete
