@@ -75,6 +75,7 @@ MAX_LEARNING_STEP = 1.2e-4
 # |u_nn| beyond this many output scales (5 rad, 50 rad/s) is a diverged network.
 DIVERGED_OUTPUT = 10.0
 GOOD_EVERY = 30  # learning updates between snapshots of known-good weights
+FPS = 30.0  # frames a second: the radial learner's flow input is in px per frame
 
 
 class CheckpointError(EscherError, ValueError):
@@ -333,7 +334,7 @@ class FelController:
     def _forward(self, x: JointInput) -> tuple[float, tuple]:
         if isinstance(self.net, RadialLearner):
             axis = 0 if x.horizontal else 1
-            return self.net.forward(x.error[axis], float(np.hypot(*x.error)))
+            return self.net.forward(x.error[axis], float(np.hypot(*x.error)), x.flow[axis] / FPS)
         return self.net.forward(self._features(x))
 
     def _learn(self, x: JointInput, u_fb: float) -> bool:
@@ -458,7 +459,7 @@ def last_good(path: Path) -> Path:
 
 
 _STATE_KEYS = ("in_scale", "out_scale", "W1", "b1", "w2", "b2", "vW1", "vb1", "vw2", "vb2", "updates")
-_RADIAL_KEYS = ("radial_w", "radial_centres", "updates")
+_RADIAL_KEYS = ("radial_w", "radial_v", "radial_centres", "updates")
 
 
 def _read(path: Path) -> tuple[FelParams, dict, dict[str, np.ndarray]]:

@@ -45,6 +45,7 @@ class RadialLearner:
         gaps = np.diff(self.centres)
         self.widths = np.concatenate([[gaps[0]], (gaps[:-1] + gaps[1:]) / 2, [gaps[-1]]])
         self.w = np.zeros(self.centres.size)
+        self.v = np.zeros(self.centres.size)
         self.updates = 0
 
     def features(self, r: float) -> np.ndarray:
@@ -52,16 +53,26 @@ class RadialLearner:
         p = np.exp(-0.5 * ((abs(r) - self.centres) / self.widths) ** 2)
         return p / p.sum()
 
-    def forward(self, s: float, r: float) -> tuple[float, tuple[float, np.ndarray]]:
-        """The command ``u_nn`` for signal ``s`` at distance ``r``, and what :meth:`learn` needs."""
-        phi = self.features(r)
-        return self.sign * s * float(self.w @ phi), (float(s), phi)
+    def forward(self, s: float, r: float, flow: float = 0.0) -> tuple[float, tuple[np.ndarray, float]]:
+        """The command ``u_nn`` for signal ``s`` at distance ``r`` with the target's own image
+        motion ``flow`` (px per frame, along the signal's axis), and what :meth:`learn` needs.
 
-    def learn(self, cache: tuple[float, np.ndarray], error: float) -> None:
-        """Move the output for the cached input by ``rate · error`` (command units)."""
-        s, phi = cache
-        grad = self.sign * s * phi  # d u_nn / d w
-        self.w = self.w + self.rate * error * grad / ((s * s + self.eps_px ** 2) * float(phi @ phi))
+        The flow term ``flow · (v · φ(r))`` is the predictive path: under the loop delay a
+        moving target is ahead of where it was seen, by its motion times the delay, and the
+        reflex's residual teaches how far."""
+        phi = self.features(r)
+        grad = self.sign * np.concatenate([s * phi, flow * phi])  # d u_nn / d (w, v)
+        # |grad|² = (s² + flow²) |φ|²: the normalisation, softened by eps for tiny inputs.
+        scale = (s * s + flow * flow + self.eps_px ** 2) * float(phi @ phi)
+        return float(grad @ np.concatenate([self.w, self.v])), (grad, scale)
+
+    def learn(self, cache: tuple[np.ndarray, float], error: float) -> None:
+        """Move the output for the cached input by about ``rate · error`` (command units)."""
+        grad, scale = cache
+        step = self.rate * error * grad / scale
+        n = self.w.size
+        self.w = self.w + step[:n]
+        self.v = self.v + step[n:]
         self.updates += 1
 
     def gain(self, r: float) -> float:
@@ -69,10 +80,10 @@ class RadialLearner:
         return float(self.w @ self.features(r))
 
     def weight_norm(self) -> float:
-        return float(np.linalg.norm(self.w))
+        return float(np.linalg.norm(np.concatenate([self.w, self.v])))
 
     def state(self) -> dict[str, np.ndarray]:
-        return {"radial_w": self.w.copy(), "radial_centres": self.centres.copy(),
+        return {"radial_w": self.w.copy(), "radial_v": self.v.copy(), "radial_centres": self.centres.copy(),
                 "updates": np.array(self.updates)}
 
     def load(self, state: dict[str, np.ndarray]) -> None:
@@ -81,4 +92,5 @@ class RadialLearner:
                 or not np.allclose(state["radial_centres"], self.centres):
             raise ValueError("checkpoint holds another inverse model than this radial code")
         self.w = np.array(state["radial_w"], float)
+        self.v = np.array(state["radial_v"], float)
         self.updates = int(state["updates"])
