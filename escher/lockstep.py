@@ -19,6 +19,14 @@ The lockstep clock also stops while the router is away: once the router's token
 :meth:`Barrier.hold_while_router_away` holds the clock until the router is back and
 every service that was alive before has come back too (clients reconnect on their own),
 instead of simulating time that nobody observes.
+
+Only tokens that can be a participant's count: a concrete key (no wildcard) naming one
+of the head's joints; any other is ignored and counted (``refused_tokens``), so a forged
+``lockstep/<no such joint>/x`` cannot make every frame wait for an answer that never
+comes. A joint is *lost* (the plant paces itself at realtime, see
+:mod:`escher.services.plant.service`) when its last participant goes, if the joint had
+been answered at all (a token that never answered steered nothing); it is found again
+when a token for it comes back, or when the joint is answered again.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import time
 from dataclasses import dataclass, field
 
 from escher.node import Node
+from escher.schemas.messages import JOINTS
 
 PARTICIPANTS = "lockstep/*/*"
 ALIVE = "alive/*"
@@ -57,6 +66,10 @@ class Barrier:
     router_up: bool = False
     router_outages: int = 0
     lost: set[str] = field(default_factory=set)  # joints whose every participant went away
+    joint_names: frozenset[str] = frozenset(JOINTS)  # the only joints a token may name
+    refused_tokens: int = 0  # tokens that name no joint of the head, or a wildcard
+    _controlled: set[str] = field(default_factory=set)  # joints answered at least once
+    _lost_at: dict[str, int] = field(default_factory=dict)  # lost joint -> next frame then
     _next: int = 0  # the next frame to be opened
     _router_lost: bool = False  # the router's token went away since the last check
     # who was there when the last frame was opened (the router up): who must come back
@@ -68,6 +81,12 @@ class Barrier:
 
     def _on_token(self, key: str, alive: bool) -> None:
         joint, service = key.split("/")[-2:]
+        if joint not in self.joint_names or "*" in service or "$" in service:
+            if alive:
+                self.refused_tokens += 1
+                self.node.log.warning("ignored lockstep token %s: not a participant of a joint of %s",
+                                      key, sorted(self.joint_names))
+            return
         services = self.participants.setdefault(joint, {})
         if alive:
             # Its answers may have come before its token: from the first of those on.
@@ -78,10 +97,14 @@ class Barrier:
             services.pop(service, None)
         if not services:
             del self.participants[joint]
-            self.lost.add(joint)
+            if joint in self._controlled and joint not in self.lost:
+                self.lost.add(joint)
+                self._lost_at[joint] = self._next
 
     def _on_alive(self, key: str, alive: bool) -> None:
         service = key.rsplit("/", 1)[-1]
+        if "*" in service or "$" in service:  # a wildcard token is nobody's
+            return
         (self.alive.add if alive else self.alive.discard)(service)
         if service == ROUTER:
             self._router_lost |= self.router_seen and self.router_up and not alive
@@ -111,6 +134,10 @@ class Barrier:
         if frame not in self.answered:
             return False
         self.answered[frame].add(joint)
+        self._controlled.add(joint)
+        if joint in self.lost and frame >= self._lost_at[joint]:
+            # Answered a frame opened after its last participant went: a controller is back.
+            self.lost.discard(joint)
         # A participant that joined after this frame was opened answers it in time: wait
         # for it from here on (it has this frame's inputs, so it has the next ones').
         services = self.participants.get(joint, {})

@@ -131,6 +131,7 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
             "frame": core.frame, "fps": core.settings.frame_rate_hz, "delay_s": core.settings.delay_s,
             "misses": barrier.misses, "late": late[0], "applied": core.applied, "stale": core.stale,
             "refused": len(core.refused), "router_outages": barrier.router_outages, "paced": paced[0],
+            "refused_tokens": barrier.refused_tokens,
         }
 
     def set_config(mode, params):

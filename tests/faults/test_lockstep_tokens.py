@@ -1,0 +1,70 @@
+"""Lockstep tokens that steer nothing: a token naming no joint of the head (or a wildcard)
+is ignored and counted, and a joint whose participant went away stops pacing the plant as
+soon as it is answered again (in-memory bus)."""
+
+from __future__ import annotations
+
+from escher.bus import MemoryBus
+from escher.lockstep import Barrier
+from escher.node import Node
+
+
+def _barrier(net: MemoryBus) -> Barrier:
+    barrier = Barrier(Node("plant", "h", net.attach()))
+    _drain(barrier)
+    return barrier
+
+
+def _drain(barrier: Barrier) -> None:
+    while barrier.node.spin_once(0):
+        pass
+
+
+def test_a_token_for_no_joint_of_the_head_is_ignored_and_counted():
+    net = MemoryBus()
+    peer = net.attach()
+    barrier = _barrier(net)
+    forged = [peer.token(f"escher/h/lockstep/{joint}/intruder") for joint in ("neck", "*", "**")]
+    wild = peer.token("escher/h/lockstep/pan/*")
+    _drain(barrier)
+    assert barrier.joints == set() and barrier.refused_tokens == 4
+    barrier.open(0)
+    assert barrier.required(0) == set() and barrier.wait(0, timeout=0.01)
+    assert barrier.misses == 0, "no frame waits for a joint that does not exist"
+    for handle in (*forged, wild):
+        handle.undeclare()
+    _drain(barrier)
+    assert barrier.lost == set(), "nor is anything lost when such a token goes"
+
+
+def test_a_withdrawn_token_that_never_answered_does_not_pace_the_plant():
+    net = MemoryBus()
+    peer = net.attach()
+    barrier = _barrier(net)
+    token = peer.token("escher/h/lockstep/tilt/intruder")
+    _drain(barrier)
+    barrier.open(0)
+    token.undeclare()
+    _drain(barrier)
+    assert barrier.lost == set()
+
+
+def test_pacing_ends_when_the_lost_joint_is_answered_again():
+    net = MemoryBus()
+    peer = net.attach()
+    barrier = _barrier(net)
+    pan = peer.token("escher/h/lockstep/pan/fel-pan")
+    _drain(barrier)
+    barrier.open(0)
+    assert barrier.answer("pan", 0) and barrier.wait(0, timeout=0.01)
+    barrier.open(1)
+    pan.undeclare()  # the controller died with frame 1 open
+    _drain(barrier)
+    assert barrier.lost == {"pan"}
+    barrier.answer("pan", 1)  # a straggler for a frame opened before the loss
+    assert barrier.lost == {"pan"}, "an answer sent before the loss finds nobody"
+    barrier.wait(1, timeout=0.01)
+    barrier.open(2)
+    # A controller answers frame 2 (its token has not reached the plant, or was refused).
+    assert barrier.answer("pan", 2)
+    assert barrier.lost == set(), "the joint is answered again: no more pacing"
