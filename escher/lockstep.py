@@ -20,8 +20,9 @@ The lockstep clock also stops while the router is away: once the router's token
 every service that was alive before has come back too (clients reconnect on their own),
 instead of simulating time that nobody observes.
 
-Only tokens that can be a participant's count: a concrete key (no wildcard) naming one
-of the head's joints; any other is ignored and counted (``refused_tokens``), so a forged
+Only tokens that name one of the head's joints count (a wildcard token never reaches the
+barrier: :meth:`Node.watch` ignores it); any other is ignored and counted
+(``refused_tokens``), so a forged
 ``lockstep/<no such joint>/x`` cannot make every frame wait for an answer that never
 comes. A joint is *lost* (the plant paces itself at realtime, see
 :mod:`escher.services.plant.service`) when its last participant goes, if the joint had
@@ -81,7 +82,7 @@ class Barrier:
 
     def _on_token(self, key: str, alive: bool) -> None:
         joint, service = key.split("/")[-2:]
-        if joint not in self.joint_names or "*" in service or "$" in service:
+        if joint not in self.joint_names:
             if alive:
                 self.refused_tokens += 1
                 self.node.log.warning("ignored lockstep token %s: not a participant of a joint of %s",
@@ -103,8 +104,6 @@ class Barrier:
 
     def _on_alive(self, key: str, alive: bool) -> None:
         service = key.rsplit("/", 1)[-1]
-        if "*" in service or "$" in service:  # a wildcard token is nobody's
-            return
         (self.alive.add if alive else self.alive.discard)(service)
         if service == ROUTER:
             self._router_lost |= self.router_seen and self.router_up and not alive

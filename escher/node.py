@@ -33,6 +33,13 @@ from escher.schemas.codec import decode, encode
 from escher.schemas.messages import ConfigReply, ConfigRequest, Scalar
 
 M = TypeVar("M", bound=Message)
+
+
+def _wildcard(key: str) -> bool:
+    """A key expression with a wildcard chunk (``*``, ``**``, ``$*``) rather than a key."""
+    return "*" in key
+
+
 log = logging.getLogger(__name__)
 
 ConfigGetter = Callable[[], tuple[str | None, dict[str, Scalar]]]
@@ -173,6 +180,9 @@ class Node:
 
         def on_sample(key: str, payload: bytes) -> None:
             # Runs on the transport's thread: nothing may escape into it.
+            if _wildcard(key):  # a put on a wildcard names no one key: nobody's to send
+                self._drop(key, "a wildcard key")
+                return
             try:
                 message = decode(payload, cls)
             except DecodeError as exc:
@@ -257,7 +267,8 @@ class Node:
     def watch(self, relative: str, callback: Callable[[str, bool], None]) -> None:
         """Call ``callback(key, alive)`` on the spin thread as matching tokens come and go."""
         def on_change(key: str, alive: bool) -> None:
-            self.post(lambda: callback(key, alive))
+            if not _wildcard(key):  # a token on a wildcard is nobody's presence
+                self.post(lambda: callback(key, alive))
 
         self._handles.append(self.bus.watch_liveliness(self.key(relative), on_change))
 
@@ -361,6 +372,11 @@ def query_config(
     which = keys.config_set if request.op == "set" else keys.config
     key = f"{keys.head_prefix(head, root)}/{which(service)}"
     payload = encode(request)
-    for _, data in bus.query(key, payload, timeout=timeout):
-        return decode(data, ConfigReply)
+    for where, data in bus.query(key, payload, timeout=timeout):
+        try:
+            reply = decode(data, ConfigReply)
+        except DecodeError:
+            continue
+        if where == key and reply.service == service:  # not another's answer in its name
+            return reply
     raise EscherError(f"no service answered on {key} within {timeout} s")

@@ -1,5 +1,5 @@
-"""Lockstep tokens that steer nothing: a token naming no joint of the head (or a wildcard)
-is ignored and counted, and a joint whose participant went away stops pacing the plant as
+"""Lockstep tokens that steer nothing: a token naming no joint of the head is ignored and
+counted, a wildcard token is ignored by the node, and a joint whose participant went away stops pacing the plant as
 soon as it is answered again (in-memory bus)."""
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ def test_a_token_for_no_joint_of_the_head_is_ignored_and_counted():
     forged = [peer.token(f"escher/h/lockstep/{joint}/intruder") for joint in ("neck", "*", "**")]
     wild = peer.token("escher/h/lockstep/pan/*")
     _drain(barrier)
-    assert barrier.joints == set() and barrier.refused_tokens == 4
+    assert barrier.joints == set()
+    assert barrier.refused_tokens == 1, "the wildcards never reach it: the node ignores them"
     barrier.open(0)
     assert barrier.required(0) == set() and barrier.wait(0, timeout=0.01)
     assert barrier.misses == 0, "no frame waits for a joint that does not exist"
