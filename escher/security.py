@@ -17,13 +17,19 @@ Everything secret is written with mode 0600. The CA's key is not kept: to add a 
 an identity, make a new folder (the certificates are cheap, and nothing signed by an old
 CA is then trusted).
 
-The access-control policy (:func:`acl`) is default-allow with explicit denials, which
-in Zenoh beat any allow: on the commands key of joint *j*, only the identities
-``fel-j`` and ``oracle-j`` may put; on the plant's keys (``plant/**``: cameras, joints,
-truth) and the clock, only ``plant`` may put; on any service's ``config/set`` key
-(changes of mode and parameters), only ``operator`` may query (any identity may read a
-config, on ``config``). A client that is not in the dictionary
-cannot open a session at all, so every session is one of the identities named here.
+The access-control policy (:func:`acl`) is default-deny. A session is one of the
+identities only if its user name *and* its certificate's common name are that identity's
+(a certificate lent to another login gets nothing at all). Every identity may read:
+subscribe, query, watch liveliness anywhere, and receive what it asked for. What steers
+or freezes the head is each owner's alone: only ``plant`` puts on the plant's keys
+(cameras, joints, truth) and the clock, only ``vision`` on ``vision/**``, only ``memory``
+on ``memory/**`` (its prototypes are played by the controllers), only joint *j*'s
+controllers (``fel-j``, ``oracle-j``) on ``joint/j/**``; each service alone declares its
+``alive/<service>`` token, its lockstep token ``lockstep/<its joint>/<service>`` and its
+``<service>/config`` queryables (and replies on them); only ``operator`` queries a
+``config/set`` key (changes of mode and parameters). An allow rule covers a key
+expression only if it includes it, so a put, token or reply on a wildcard (``escher/**``)
+is refused too. A client that is not in the dictionary cannot open a session at all.
 """
 
 from __future__ import annotations
@@ -48,27 +54,58 @@ IDENTITIES = (*SERVICES, "launcher", "operator")
 VALID_DAYS = 30
 
 
+READS = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
+EVERY_MESSAGE = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+
+
+def writes(identity: str) -> list[str]:
+    """The keys ``identity`` may put on (``escher/<head>/...``, any head)."""
+    if identity == "plant":
+        return ["escher/*/plant/**", "escher/*/clock"]
+    if identity in ("vision", "memory"):
+        return [f"escher/*/{identity}/**"]
+    return [f"escher/*/joint/{joint}/**" for joint, ids in CONTROLLERS.items() if identity in ids]
+
+
+def tokens(identity: str) -> list[str]:
+    """The liveliness tokens ``identity`` may declare: its own, and its joint's lockstep one."""
+    if identity not in SERVICES:
+        return []
+    return [f"escher/*/{keys.alive(identity)}",
+            *[f"escher/*/lockstep/{joint}/{identity}" for joint, ids in CONTROLLERS.items()
+              if identity in ids]]
+
+
 def acl(identities: tuple[str, ...] = IDENTITIES) -> dict[str, object]:
-    """The router's ``access_control`` block for these identities."""
-    rules: list[dict[str, object]] = []
-    subjects: list[dict[str, object]] = []
+    """The router's ``access_control`` block for these identities (see the module's doc)."""
+    rules: list[dict[str, object]] = [
+        {"id": "read", "permission": "allow", "flows": ["ingress"], "messages": READS,
+         "key_exprs": ["**"]},
+        {"id": "deliver", "permission": "allow", "flows": ["egress"], "messages": EVERY_MESSAGE,
+         "key_exprs": ["**"]},
+        # Config changes (modes, parameters) have a key of their own: the operator's alone.
+        {"id": "config-set", "permission": "deny", "flows": ["ingress"], "messages": ["query"],
+         "key_exprs": [f"escher/*/{keys.config_set('*')}"]},
+    ]
+    # One subject per identity: its user name and its certificate's common name together.
+    subjects: list[dict[str, object]] = [
+        {"id": i, "usernames": [i], "cert_common_names": [i]} for i in identities]
     policies: list[dict[str, object]] = []
-
-    def deny(rule_id: str, messages: list[str], key_exprs: list[str], allowed: set[str]) -> None:
-        others = sorted(set(identities) - allowed)
-        if not others:
-            return
-        rules.append({"id": rule_id, "messages": messages, "flows": ["ingress"],
-                      "permission": "deny", "key_exprs": key_exprs})
-        subjects.append({"id": f"not-{rule_id}", "usernames": others})
-        policies.append({"rules": [rule_id], "subjects": [f"not-{rule_id}"]})
-
-    for joint, allowed in CONTROLLERS.items():
-        deny(f"command-{joint}", ["put", "delete"], [f"escher/*/joint/{joint}/command"], set(allowed))
-    deny("plant-output", ["put", "delete"], ["escher/*/plant/**", "escher/*/clock"], {"plant"})
-    # Config changes (modes, parameters) have a key of their own: the operator's alone.
-    deny("config-set", ["query"], [f"escher/*/{keys.config_set('*')}"], {"operator"})
-    return {"enabled": True, "default_permission": "allow", "rules": rules,
+    for identity in identities:
+        own = ["read", "deliver"] + ([] if identity == "operator" else ["config-set"])
+        grants = {"put": (["put", "delete"], writes(identity)),
+                  "token": (["liveliness_token"], tokens(identity)),
+                  "serve": (["declare_queryable", "reply"],
+                            [f"escher/*/{keys.config(identity)}", f"escher/*/{keys.config_set(identity)}"]
+                            if identity in SERVICES else [])}
+        for name, (messages, key_exprs) in grants.items():
+            if key_exprs:
+                rules.append({"id": f"{name}-{identity}", "permission": "allow", "flows": ["ingress"],
+                              "messages": messages, "key_exprs": key_exprs})
+                own.append(f"{name}-{identity}")
+        policies.append({"id": identity, "rules": own, "subjects": [identity]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
 

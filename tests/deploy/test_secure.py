@@ -124,12 +124,33 @@ def test_escher_certs_writes_v3_certificates_and_private_secrets(tmp_path: Path)
     assert "not empty" in again.stderr and len(again.stderr.strip().splitlines()) == 1
 
 
-def test_acl_policy_names_every_other_identity() -> None:
+def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() -> None:
     policy = security.acl()
-    subjects = {s["id"]: set(s["usernames"]) for s in policy["subjects"]}
-    assert subjects["not-command-pan"] == set(security.IDENTITIES) - {"fel-pan", "oracle-pan"}
-    assert subjects["not-plant-output"] == set(security.IDENTITIES) - {"plant"}
-    assert policy["default_permission"] == "allow"
+    assert policy["default_permission"] == "deny"
+    subjects = {s["id"]: s for s in policy["subjects"]}
+    assert set(subjects) == set(security.IDENTITIES)
+    for identity, subject in subjects.items():  # both the login and the certificate
+        assert subject["usernames"] == [identity] and subject["cert_common_names"] == [identity]
+    rules = {r["id"]: r for r in policy["rules"]}
+    granted = {p["subjects"][0]: {r for r in p["rules"]} for p in policy["policies"]}
+
+    def allowed(identity: str, message: str) -> set[str]:
+        return {k for r in granted[identity] for k in rules[r]["key_exprs"]
+                if rules[r]["permission"] == "allow" and message in rules[r]["messages"]
+                and rules[r]["flows"] == ["ingress"] and rules[r]["id"] not in ("read",)}
+
+    assert allowed("fel-pan", "put") == {"escher/*/joint/pan/**"}
+    assert allowed("oracle-pan", "put") == {"escher/*/joint/pan/**"}
+    assert allowed("plant", "put") == {"escher/*/plant/**", "escher/*/clock"}
+    assert allowed("memory", "put") == {"escher/*/memory/**"}
+    assert allowed("vision", "put") == {"escher/*/vision/**"}
+    for reader in ("recorder", "view", "launcher", "operator"):
+        assert allowed(reader, "put") == set() and allowed(reader, "liveliness_token") <= {
+            f"escher/*/alive/{reader}"}
+    assert allowed("fel-tilt", "liveliness_token") == {"escher/*/alive/fel-tilt",
+                                                       "escher/*/lockstep/tilt/fel-tilt"}
+    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set"}
+    assert ("config-set" in granted["vision"]) and ("config-set" not in granted["operator"])
 
 
 @pytest.fixture
@@ -350,3 +371,170 @@ def test_the_sniffer_sees_plaintext_without_tls(tmp_path: Path) -> None:
     captured = sniffer.stop()
     assert f"escher/{head}".encode() in captured
     assert b"in the clear" in captured
+
+
+def test_a_login_is_bound_to_its_certificate(material: security.Material,
+                                             secure_stack: dict[str, str], tmp_path: Path) -> None:
+    """vision's certificate with fel-pan's password: the router lets the session open (both
+    are valid) but grants it nothing, as neither identity: it never learns of the plant's
+    command subscriber, and nothing it puts reaches the plant."""
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    config = json.loads(material.config("vision").read_text())
+    config["transport"]["auth"] = json.loads(material.config("fel-pan").read_text())["transport"]["auth"]
+    lent = tmp_path / "vision-cert-fel-pan-login.json5"
+    lent.write_text(json.dumps(config))
+    watcher = _session(material, "operator", endpoint)
+    try:
+        _, frame = _pan(watcher, head)
+        impostor = _session(material, None, endpoint, lent)
+        try:
+            publisher = impostor.session.declare_publisher(f"escher/{head}/joint/pan/command")
+            # The real fel-pan sees the subscriber within moments (the test above): 5 s is ample.
+            deadline = time.monotonic() + 5
+            while not publisher.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert not publisher.matching_status.matching, "the impostor sees the plant's subscriber"
+            for i in range(30):
+                publisher.put(encode(JointCommand(t=0.0, frame=frame + i, joint="pan",
+                                                  kind="position", value=0.4, mode="linear")))
+            with pytest.raises(EscherError):
+                query_config(impostor, head, "plant", timeout=2)  # not even a read
+            publisher.undeclare()
+        finally:
+            impostor.close()
+        assert _received(watcher, head, f"escher/{head}/joint/pan/command") == 0
+    finally:
+        watcher.close()
+
+
+def _matched_publisher(bus: ZenohBus, key: str):
+    """A publisher on ``key`` once the session knows a subscriber for it (a client sends
+    nothing that it knows no one wants, which would prove nothing)."""
+    publisher = bus.session.declare_publisher(key)
+    deadline = time.monotonic() + 20
+    while not publisher.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert publisher.matching_status.matching, f"no subscriber for {key} became visible"
+    return publisher
+
+
+def _round_trip(bus: ZenohBus, head: str) -> None:
+    """A query answered through the router: every message this session sent before it
+    has been routed (a link's messages are handled in order)."""
+    assert query_config(bus, head, "plant", timeout=20).ok
+
+
+@pytest.mark.parametrize("relative, owner", [
+    ("vision/left/target", "vision"),
+    ("memory/prototype/pan", "memory"),
+    ("plant/joints", "plant"),
+])
+def test_only_the_owner_puts_what_the_controllers_obey(material: security.Material,
+                                                       secure_stack: dict[str, str],
+                                                       relative: str, owner: str) -> None:
+    """Observations, prototypes and joint states from any other identity, on the key or on
+    a wildcard over it, reach no subscriber; the owner's do."""
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    key = f"escher/{head}/{relative}"
+    got: list[bytes] = []
+    watcher = _session(material, "operator", endpoint)
+    heard = threading.Event()
+
+    def on(_key: str, payload: bytes) -> None:
+        got.append(payload)
+        if payload == b"owner":
+            heard.set()
+
+    handle = watcher.subscribe(key, on)
+    try:
+        for intruder in ("fel-pan", "view", "operator", "recorder", "launcher"):
+            bus = _session(material, intruder, endpoint)
+            try:
+                for expr in (key, f"escher/*/{relative}", f"escher/{head}/**"):
+                    publisher = _matched_publisher(bus, expr)
+                    publisher.put(f"intruder {intruder} {expr}".encode())
+                    publisher.undeclare()
+                _round_trip(bus, head)
+            finally:
+                bus.close()
+        bus = _session(material, owner, endpoint)
+        try:
+            publisher = _matched_publisher(bus, key)
+            publisher.put(b"owner")
+            assert heard.wait(20), "the owner's put never arrived"
+            publisher.undeclare()
+        finally:
+            bus.close()
+        assert [p for p in got if p.startswith(b"intruder")] == []
+    finally:
+        handle.undeclare()
+        watcher.close()
+
+
+def test_only_each_service_declares_its_tokens(material: security.Material,
+                                              secure_stack: dict[str, str]) -> None:
+    """Liveliness and lockstep tokens in another's name, for a joint with no controller,
+    or on a wildcard, never appear; a controller's own do."""
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    forged = ["alive/plant", "alive/vision", "alive/fel-pan", "alive/*", "lockstep/pan/fel-pan",
+              "lockstep/pan/view", "lockstep/neck/view", "lockstep/*/*", "**"]
+    watcher = _session(material, "operator", endpoint)
+    try:
+        before = set(watcher.alive(f"escher/{head}/**", timeout=5))
+        assert before == {f"escher/{head}/alive/router", f"escher/{head}/alive/plant"}, before
+        for intruder in ("view", "fel-tilt", "operator"):
+            bus = _session(material, intruder, endpoint)
+            handles = [bus.token(f"escher/{head}/{relative}") for relative in forged]
+            try:
+                _round_trip(bus, head)
+                assert set(watcher.alive(f"escher/{head}/**", timeout=5)) == before, intruder
+            finally:
+                for h in handles:
+                    h.undeclare()
+                bus.close()
+        controller = _session(material, "fel-pan", endpoint)
+        own = [f"escher/{head}/alive/fel-pan", f"escher/{head}/lockstep/pan/fel-pan"]
+        handles = [controller.token(k) for k in own]
+        try:
+            assert wait_for_token(watcher, own[1])
+            assert set(watcher.alive(f"escher/{head}/**", timeout=5)) == before | set(own)
+        finally:
+            for h in handles:
+                h.undeclare()
+            controller.close()
+    finally:
+        watcher.close()
+
+
+def test_only_a_service_answers_for_its_config(material: security.Material,
+                                              secure_stack: dict[str, str]) -> None:
+    """A queryable in the plant's name (on its config key, or on a wildcard over it) from
+    any other identity is refused: the operator hears only the plant's own answer."""
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    key = f"escher/{head}/plant/config"
+    forged = encode(ConfigReply(ok=True, service="plant", mode="forged"))
+    operator = _session(material, "operator", endpoint)
+    try:
+        for intruder in ("vision", "fel-pan", "recorder"):
+            bus = _session(material, intruder, endpoint)
+            handles = []
+            for expr, reply_key in ((key, key), (f"escher/{head}/**", key),
+                                    (f"escher/{head}/**", f"escher/*/plant/config")):
+                def answer(query, reply_key=reply_key) -> None:
+                    try:
+                        query.reply(reply_key, forged)
+                    finally:
+                        query.drop()
+                handles.append(bus.serve(expr, answer))
+            try:
+                _round_trip(bus, head)
+                replies = operator.query(key, encode(ConfigRequest()), timeout=5)
+                assert replies, "the plant did not answer"
+                services = [(where, decode(data, ConfigReply).mode) for where, data in replies]
+                assert all(mode != "forged" for _, mode in services), (intruder, services)
+            finally:
+                for h in handles:
+                    h.undeclare()
+                bus.close()
+    finally:
+        operator.close()
