@@ -33,6 +33,7 @@ MAX_ANGLE = 100.0  # rad, and rad/s for joint rates (~16 turns; the joints move 
 MAX_PIXELS = 16384.0  # px: twice the largest frame side (8192)
 MAX_FLOW = 1e7  # px/s: the largest frame crossed in under a millisecond
 MAX_COMMAND = 1e6  # rad or rad/s: commands (the plant clips them to each joint's range)
+MAX_PLAYBACK_FRAMES = 1800  # a prototype plays at most this long: a gesture's longest (60 s at 30 Hz)
 MAX_DISTANCE = 1e9  # m
 MAX_MAGNITUDE = 1e12  # anything else (norms, rates, quantisation errors)
 
@@ -245,9 +246,17 @@ class Prototype(Message):
     joint: JointName
     class_id: int = Field(ge=0)
     kind: Literal["position", "velocity"] = "velocity"
-    values: list[Command] = Field(min_length=1, max_length=10_000)
-    frames_per_sample: int = Field(1, ge=1, le=1000)
+    values: list[Command] = Field(min_length=1, max_length=MAX_PLAYBACK_FRAMES)
+    frames_per_sample: int = Field(1, ge=1, le=MAX_PLAYBACK_FRAMES)
     gate_learning: bool = Field(True, description="suspend learning while it plays")
+
+    @model_validator(mode="after")
+    def _bounded_playback(self) -> "Prototype":
+        frames = len(self.values) * self.frames_per_sample
+        if frames > MAX_PLAYBACK_FRAMES:
+            raise ValueError(f"a prototype plays {len(self.values)} values x {self.frames_per_sample} "
+                             f"frames = {frames} frames; at most {MAX_PLAYBACK_FRAMES}")
+        return self
 
 
 class ConfigRequest(Message):

@@ -44,7 +44,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from escher.atomic import atomic_writer
-from escher.schemas.messages import JOINTS, Prototype
+from escher.schemas.messages import JOINTS, MAX_PLAYBACK_FRAMES, Prototype
 
 from .network import Network
 
@@ -187,6 +187,11 @@ class FelController:
         """Play a memory prototype from its frame on, then resume the current mode."""
         if prototype.joint != self.params.joint:
             raise ValueError(f"prototype for {prototype.joint}, this controller drives {self.params.joint}")
+        newest = self._history[-1][0] if self._history else None
+        if newest is not None and prototype.frame - newest > MAX_PLAYBACK_FRAMES:
+            # Waiting that long would hold whatever plays now: a prototype starts soon or never.
+            raise ValueError(f"prototype starts at frame {prototype.frame}, {prototype.frame - newest} "
+                             f"frames after this controller's newest; at most {MAX_PLAYBACK_FRAMES}")
         resume = self._playback.resume if self._playback else self.mode
         self._playback = _Playback(prototype, resume)
         self.mode = "playback"
