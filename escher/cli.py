@@ -163,12 +163,22 @@ def cmd_config(args: argparse.Namespace) -> int:
 def cmd_certs(args: argparse.Namespace) -> int:
     from escher import security
 
-    material = security.make(Path(args.dir), hosts=list(args.host or []), listen=args.listen)
-    print(f"wrote a secure deployment's material to {material.folder} (keep it private):\n"
-          f"  router config  {material.router_config}\n"
-          f"  client configs {material.folder}/<identity>.json5 for "
-          f"{', '.join(material.identities)}\n"
-          f"use it with: ESCHER_SECRETS={material.folder} escher up deploy/secure.yaml")
+    split = security.placement(Path(args.split)) if args.split else None
+    material = security.make(Path(args.dir), hosts=list(args.host or []), listen=args.listen,
+                             split=split)
+    if split is None:
+        print(f"wrote a secure deployment's material to {material.folder} (keep it private):\n"
+              f"  router config  {material.router_config}\n"
+              f"  client configs {material.folder}/<identity>.json5 for "
+              f"{', '.join(material.identities)}\n"
+              f"use it with: ESCHER_SECRETS={material.folder} escher up deploy/secure.yaml")
+        return 0
+    print(f"wrote a secure deployment's material to {material.folder}, one folder per host "
+          "(copy each to its host at the same path, and nothing else; keep them private):")
+    for where in sorted({p for p in material.places.values()}):
+        held = sorted(w for w, p in material.places.items() if p == where)
+        print(f"  {where}  {', '.join(held)}")
+    print(f"use it with: ESCHER_SECRETS={material.folder}/<host> escher up {args.split} --host <host> ...")
     return 0
 
 
@@ -223,6 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "127.0.0.1 (repeatable)")
     p.add_argument("--listen", metavar="ENDPOINT", default="tls/localhost:7447",
                    help="the router's TLS endpoint (default tls/localhost:7447)")
+    p.add_argument("--split", metavar="STACK_FILE",
+                   help="a multi-host stack file (e.g. deploy/two-hosts.yaml): one folder per "
+                   "host under DIR, each with only the secrets of the identities placed there")
     p.set_defaults(func=cmd_certs)
 
     p = sub.add_parser("demo", help="run the demo stack: it starts, exchanges messages, stops by itself")

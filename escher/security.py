@@ -39,7 +39,7 @@ import ipaddress
 import json
 import os
 import secrets
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from escher.errors import ConfigError
@@ -115,13 +115,51 @@ class Material:
 
     folder: Path
     identities: tuple[str, ...]
+    # identity (or "router") -> the folder holding its secrets; absent: ``folder``
+    places: dict[str, Path] = field(default_factory=dict)
 
     def config(self, identity: str) -> Path:
-        return self.folder / f"{identity}.json5"
+        return self.places.get(identity, self.folder) / f"{identity}.json5"
 
     @property
     def router_config(self) -> Path:
-        return self.folder / "router.json5"
+        return self.places.get("router", self.folder) / "router.json5"
+
+
+ROUTER = "router"  # the router's material (its key, the dictionary) in a placement
+ELSEWHERE = "elsewhere"  # the folder of identities placed on no host (operator, ...)
+
+
+def placement(stack_file: Path, identities: tuple[str, ...] = IDENTITIES) -> dict[str, list[str]]:
+    """Which identities run on which host of a multi-host stack file: a service's identity is
+    the ``<identity>.json5`` under ``${ESCHER_SECRETS}`` that it is given, and the host its
+    ``x-escher.host``; the router's host holds the router's material (``"router"``). The
+    launcher runs on every host."""
+    from escher.launch.stack import StackError, load_stack
+
+    mark = "/@escher-secrets@/"
+    try:
+        stack = load_stack(stack_file, {**os.environ, "ESCHER_SECRETS": mark.rstrip("/")})
+    except StackError as exc:
+        raise ConfigError(str(exc)) from exc
+    out: dict[str, list[str]] = {host: ["launcher"] for host in stack.hosts}
+    for service in stack.services.values():
+        if service.x.host is None:
+            continue
+        words = [*service.command, *[v or "" for v in service.environment.values()]]
+        for word in words:
+            if mark in word and word.endswith(".json5"):
+                who = word.rsplit(mark, 1)[1][: -len(".json5")]
+                if who != ROUTER and who not in identities:
+                    raise ConfigError(f"{stack_file}: service {service.name} logs in as {who!r}, "
+                                      f"which is not an identity ({', '.join(identities)})")
+                if who not in out[service.x.host]:
+                    out[service.x.host].append(who)
+    if not out:
+        raise ConfigError(f"{stack_file}: no service has an x-escher.host: nothing to split")
+    if ELSEWHERE in out:
+        raise ConfigError(f"{stack_file}: a host may not be called {ELSEWHERE!r}")
+    return out
 
 
 def _write(path: Path, data: bytes | str, secret: bool = False) -> None:
@@ -180,10 +218,14 @@ def _certificate(subject: str, key, issuer_name, issuer_key, *, ca: bool,
 
 
 def make(folder: Path, hosts: list[str], identities: tuple[str, ...] = IDENTITIES,
-         listen: str | None = None) -> Material:
+         listen: str | None = None, split: dict[str, list[str]] | None = None) -> Material:
     """Write a secure deployment's material into ``folder`` (which must not exist yet).
 
-    ``listen`` is the router's TLS endpoint (default ``tls/localhost:7447``).
+    ``listen`` is the router's TLS endpoint (default ``tls/localhost:7447``). With ``split``
+    (host -> identities, see :func:`placement`), each host gets a folder ``folder/<host>``
+    holding the CA's certificate and only its own identities' keys, passwords and configs
+    (the router's host also the router's key and the dictionary); identities on no host go
+    to ``folder/elsewhere``. Each folder is then copied to its host at the same path.
     """
     try:
         from cryptography.hazmat.primitives import serialization
@@ -195,11 +237,19 @@ def make(folder: Path, hosts: list[str], identities: tuple[str, ...] = IDENTITIE
     if folder.exists() and any(folder.iterdir()):
         raise ConfigError(f"{folder} exists and is not empty: give a new folder "
                           "(certificates and passwords are never overwritten)")
-    folder.mkdir(parents=True, exist_ok=True)
-    folder.chmod(0o700)
     for host in hosts:
         if not host or any(c in host for c in "/: "):
             raise ConfigError(f"--host {host!r}: expected a host name or an IP address")
+    places: dict[str, list[Path]] = {who: [folder] for who in (*identities, ROUTER)}
+    if split is not None:
+        if not any(ROUTER in ids for ids in split.values()):
+            raise ConfigError("no host runs the router: nothing would hold its key")
+        places = {who: [folder / host for host, ids in split.items() if who in ids]
+                  or [folder / ELSEWHERE] for who in (*identities, ROUTER)}
+    folder.mkdir(parents=True, exist_ok=True)
+    folder.chmod(0o700)
+    for where in {p for paths in places.values() for p in paths}:
+        where.mkdir(mode=0o700, exist_ok=True)
 
     def pem_key(key) -> bytes:
         return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
@@ -208,55 +258,60 @@ def make(folder: Path, hosts: list[str], identities: tuple[str, ...] = IDENTITIE
     def pem_cert(cert) -> bytes:
         return cert.public_bytes(serialization.Encoding.PEM)
 
+    def path(where: Path, name: str) -> str:
+        return str((where / name).resolve())
+
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_cert, ca_name = _certificate("escher deployment CA", ca_key, None, None, ca=True)
-    _write(folder / "ca.pem", pem_cert(ca_cert))
+    for where in {p for paths in places.values() for p in paths}:
+        _write(where / "ca.pem", pem_cert(ca_cert))
     server_key = ec.generate_private_key(ec.SECP256R1())
     server_cert, _ = _certificate("router", server_key, ca_name, ca_key, ca=False,
                                   san=_names(hosts), usage=[ExtendedKeyUsageOID.SERVER_AUTH])
-    _write(folder / "router.pem", pem_cert(server_cert))
-    _write(folder / "router-key.pem", pem_key(server_key), secret=True)
-
-    ca_path = str((folder / "ca.pem").resolve())
     passwords = {identity: secrets.token_urlsafe(18) for identity in identities}
-    _write(folder / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()), secret=True)
+    for where in places[ROUTER]:
+        _write(where / "router.pem", pem_cert(server_cert))
+        _write(where / "router-key.pem", pem_key(server_key), secret=True)
+        _write(where / "users.txt", "".join(f"{u}:{p}\n" for u, p in passwords.items()), secret=True)
     for identity in identities:
         key = ec.generate_private_key(ec.SECP256R1())
         cert, _ = _certificate(identity, key, ca_name, ca_key, ca=False,
                                usage=[ExtendedKeyUsageOID.CLIENT_AUTH])
-        _write(folder / f"{identity}.pem", pem_cert(cert))
-        _write(folder / f"{identity}-key.pem", pem_key(key), secret=True)
-        client = {
-            "mode": "client",
-            "transport": {
-                "link": {"tls": {
-                    "root_ca_certificate": ca_path,
-                    "connect_certificate": str((folder / f"{identity}.pem").resolve()),
-                    "connect_private_key": str((folder / f"{identity}-key.pem").resolve()),
-                    "enable_mtls": True,
-                    "verify_name_on_connect": True,
-                }},
-                "auth": {"usrpwd": {"user": identity, "password": passwords[identity]}},
-            },
-        }
-        _write(folder / f"{identity}.json5", json.dumps(client, indent=2) + "\n", secret=True)
-    router = {
-        "mode": "router",
-        "listen": {"endpoints": [listen or "tls/localhost:7447"]},
-        "transport": {
-            "link": {
-                # Only TLS links: a plain tcp/ endpoint added by mistake is refused.
-                "protocols": ["tls"],
-                "tls": {
-                    "root_ca_certificate": ca_path,
-                    "listen_certificate": str((folder / "router.pem").resolve()),
-                    "listen_private_key": str((folder / "router-key.pem").resolve()),
-                    "enable_mtls": True,
+        for where in places[identity]:
+            _write(where / f"{identity}.pem", pem_cert(cert))
+            _write(where / f"{identity}-key.pem", pem_key(key), secret=True)
+            client = {
+                "mode": "client",
+                "transport": {
+                    "link": {"tls": {
+                        "root_ca_certificate": path(where, "ca.pem"),
+                        "connect_certificate": path(where, f"{identity}.pem"),
+                        "connect_private_key": path(where, f"{identity}-key.pem"),
+                        "enable_mtls": True,
+                        "verify_name_on_connect": True,
+                    }},
+                    "auth": {"usrpwd": {"user": identity, "password": passwords[identity]}},
                 },
+            }
+            _write(where / f"{identity}.json5", json.dumps(client, indent=2) + "\n", secret=True)
+    for where in places[ROUTER]:
+        router = {
+            "mode": "router",
+            "listen": {"endpoints": [listen or "tls/localhost:7447"]},
+            "transport": {
+                "link": {
+                    # Only TLS links: a plain tcp/ endpoint added by mistake is refused.
+                    "protocols": ["tls"],
+                    "tls": {
+                        "root_ca_certificate": path(where, "ca.pem"),
+                        "listen_certificate": path(where, "router.pem"),
+                        "listen_private_key": path(where, "router-key.pem"),
+                        "enable_mtls": True,
+                    },
+                },
+                "auth": {"usrpwd": {"dictionary_file": path(where, "users.txt")}},
             },
-            "auth": {"usrpwd": {"dictionary_file": str((folder / "users.txt").resolve())}},
-        },
-        "access_control": acl(identities),
-    }
-    _write(folder / "router.json5", json.dumps(router, indent=2) + "\n", secret=True)
-    return Material(folder, identities)
+            "access_control": acl(identities),
+        }
+        _write(where / "router.json5", json.dumps(router, indent=2) + "\n", secret=True)
+    return Material(folder, identities, {who: paths[0] for who, paths in places.items()})

@@ -124,6 +124,37 @@ def test_escher_certs_writes_v3_certificates_and_private_secrets(tmp_path: Path)
     assert "not empty" in again.stderr and len(again.stderr.strip().splitlines()) == 1
 
 
+def test_escher_certs_split_gives_each_host_only_its_own_secrets(tmp_path: Path) -> None:
+    out = tmp_path / "m"
+    done = subprocess.run(escher_command("certs", str(out), "--host", "10.1.2.3", "--split",
+                                         str(ROOT / "deploy" / "two-hosts.yaml")),
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    robot = {"router", "plant", "vision", "recorder", "launcher"}
+    workstation = {"fel-pan", "fel-tilt", "fel-vergence_left", "fel-vergence_right", "memory",
+                   "launcher"}
+    assert {p.name for p in out.iterdir()} == {"robot", "workstation", "elsewhere"}
+    for host, own in (("robot", robot), ("workstation", workstation),
+                      ("elsewhere", set(security.IDENTITIES) - robot - workstation | {"launcher"})):
+        folder = out / host
+        held = {p.name[: -len("-key.pem")] for p in folder.glob("*-key.pem")}
+        assert held == own - ({"launcher"} if host == "elsewhere" else set()), (host, held)
+        assert {p.stem for p in folder.glob("*.json5")} == held
+        assert ((folder / "users.txt").exists(), (folder / "router-key.pem").exists()) == (
+            (host == "robot",) * 2), host  # the dictionary and the router's key: its host's
+        for config in folder.glob("*.json5"):
+            assert stat.S_IMODE(config.stat().st_mode) == 0o600
+            text = json.loads(config.read_text())
+            tls = text["transport"]["link"]["tls"]
+            paths = [v for k, v in tls.items() if isinstance(v, str)] + [
+                text["transport"]["auth"]["usrpwd"].get("dictionary_file", str(folder / "x"))]
+            assert all(Path(p).parent == folder.resolve() for p in paths), (config, paths)
+    bad = subprocess.run(escher_command("certs", str(tmp_path / "n"), "--split", str(FILE)),
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "no service has an x-escher.host" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "n").exists()
+
+
 def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() -> None:
     policy = security.acl()
     assert policy["default_permission"] == "deny"
