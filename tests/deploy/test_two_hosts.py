@@ -17,7 +17,7 @@ from escher_support import free_port, poll_until
 from netns import Link, two_hosts
 
 from escher import security
-from escher.benchmarks.hosts import stop, up
+from escher.benchmarks.hosts import TWO_HOSTS, stop, up
 from escher.launch.state import StatePaths
 from escher.services.experiment import score
 
@@ -36,10 +36,14 @@ def _run_lockstep(tmp: Path, link: Link | None, name: str, secure: bool = False)
     """One lockstep run of FRAMES frames; on two hosts if ``link`` is given; with TLS,
     logins and access control if ``secure``."""
     env = _env(tmp, name, ESCHER_CLOCK="lockstep", ESCHER_FRAMES=str(FRAMES))
+    robot_env, workstation_env = env, env
     if secure:
         assert link is not None
-        material = security.make(tmp / f"{name}-secrets", hosts=[link.a.address])
-        env["ESCHER_SECRETS"] = str(material.folder)
+        # Each host gets only its own identities' secrets (`escher certs --split`).
+        material = security.make(tmp / f"{name}-secrets", hosts=[link.a.address],
+                                 split=security.placement(TWO_HOSTS))
+        robot_env = dict(env, ESCHER_SECRETS=str(material.folder / "robot"))
+        workstation_env = dict(env, ESCHER_SECRETS=str(material.folder / "workstation"))
     if link is None:
         router = f"tcp/127.0.0.1:{free_port()}"
         robot = up(None, env, router, "--profile", "record", "--exit-code-from", "plant")
@@ -47,8 +51,8 @@ def _run_lockstep(tmp: Path, link: Link | None, name: str, secure: bool = False)
     else:
         router = f"{'tls' if secure else 'tcp'}/{link.a.address}:7447"
         # The workstation first: its launcher waits for the robot's router, however late.
-        workstation = up(link.b, env, router, "--host", "workstation")
-        robot = up(link.a, env, router, "--host", "robot", "--profile", "record",
+        workstation = up(link.b, workstation_env, router, "--host", "workstation")
+        robot = up(link.a, robot_env, router, "--host", "robot", "--profile", "record",
                     "--exit-code-from", "plant")
     try:
         code = robot.wait(timeout=300)
