@@ -1,7 +1,9 @@
 # The default head, secured: every link is TLS with certificates on both ends, every
-# session logs in with its own user name and password, and the router's access control
-# lets only joint j's controller put on escher/*/joint/j/command and only the plant put
-# on the plant's keys (cameras, joints, truth) and the clock. Make the material first,
+# session logs in with its own user name and password, bound to its own certificate, and
+# the router's access control (default deny) lets each service write only its own keys:
+# joint j's controller its commands, the plant its keys and the clock, vision its
+# observations, memory its prototypes, each service its own tokens and config queryables;
+# everyone may read. Make the material first,
 # in a folder outside the repository, then start the stack with it:
 #
 #   escher certs ~/.escher-secrets            # add --host NAME for names clients dial

@@ -17,9 +17,10 @@
 #   ESCHER_FRAMES  plant stops after this many frames (default: runs until stopped)
 #   ESCHER_RECORDING  recorder output (profile record; default ../recordings/two-hosts.mcap)
 #   ESCHER_IMAGE_EVERY  record every n-th camera frame (default 1)
-#   ESCHER_SECRETS  a folder made by `escher certs DIR --host ROBOT_IP`, copied to both
-#                   hosts: every link is then TLS with logins and access control (give
-#                   --router tls/ROBOT_IP:7447), as in deploy/secure.yaml
+#   ESCHER_SECRETS  this host's folder of `escher certs DIR --host ROBOT_IP --split
+#                   deploy/two-hosts.yaml` (DIR/robot or DIR/workstation, copied to that
+#                   host only): every link is then TLS with logins and access control
+#                   (give --router tls/ROBOT_IP:7447), as in deploy/secure.yaml
 name: escher-two-hosts
 
 x-escher:
