@@ -13,6 +13,10 @@
 ``<identity>.json5``       each identity's client config: TLS to the router, its own
                            certificate, user name and password
 
+With ``--split STACK_FILE`` (a stack file that places services on hosts), the files go
+into one folder per host instead, ``DIR/<host>/``, each with only the identities placed
+there (see :func:`placement` and :func:`make`).
+
 Everything secret is written with mode 0600. The CA's key is not kept: to add a host or
 an identity, make a new folder (the certificates are cheap, and nothing signed by an old
 CA is then trusted).
