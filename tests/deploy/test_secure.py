@@ -135,12 +135,64 @@ def test_escher_certs_refuses_a_folder_inside_a_git_work_tree(tmp_path: Path) ->
         assert not target.exists()  # nothing written, not even the folder
 
 
-def test_acl_policy_names_every_other_identity() -> None:
+def test_escher_certs_split_gives_each_host_only_its_own_secrets(tmp_path: Path) -> None:
+    out = tmp_path / "m"
+    done = subprocess.run(escher_command("certs", str(out), "--host", "10.1.2.3", "--split",
+                                         str(ROOT / "deploy" / "two-hosts.yaml")),
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    robot = {"router", "plant", "vision", "recorder", "launcher"}
+    workstation = {"fel-pan", "fel-tilt", "fel-vergence_left", "fel-vergence_right", "memory",
+                   "launcher"}
+    assert {p.name for p in out.iterdir()} == {"robot", "workstation", "elsewhere"}
+    for host, own in (("robot", robot), ("workstation", workstation),
+                      ("elsewhere", set(security.IDENTITIES) - robot - workstation | {"launcher"})):
+        folder = out / host
+        held = {p.name[: -len("-key.pem")] for p in folder.glob("*-key.pem")}
+        assert held == own - ({"launcher"} if host == "elsewhere" else set()), (host, held)
+        assert {p.stem for p in folder.glob("*.json5")} == held
+        assert ((folder / "users.txt").exists(), (folder / "router-key.pem").exists()) == (
+            (host == "robot",) * 2), host  # the dictionary and the router's key: its host's
+        for config in folder.glob("*.json5"):
+            assert stat.S_IMODE(config.stat().st_mode) == 0o600
+            text = json.loads(config.read_text())
+            tls = text["transport"]["link"]["tls"]
+            paths = [v for k, v in tls.items() if isinstance(v, str)] + [
+                text["transport"]["auth"]["usrpwd"].get("dictionary_file", str(folder / "x"))]
+            assert all(Path(p).parent == folder.resolve() for p in paths), (config, paths)
+    bad = subprocess.run(escher_command("certs", str(tmp_path / "n"), "--split", str(FILE)),
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "no service has an x-escher.host" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "n").exists()
+
+
+def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() -> None:
     policy = security.acl()
-    subjects = {s["id"]: set(s["usernames"]) for s in policy["subjects"]}
-    assert subjects["not-command-pan"] == set(security.IDENTITIES) - {"fel-pan", "oracle-pan"}
-    assert subjects["not-plant-output"] == set(security.IDENTITIES) - {"plant"}
-    assert policy["default_permission"] == "allow"
+    assert policy["default_permission"] == "deny"
+    subjects = {s["id"]: s for s in policy["subjects"]}
+    assert set(subjects) == set(security.IDENTITIES)
+    for identity, subject in subjects.items():  # both the login and the certificate
+        assert subject["usernames"] == [identity] and subject["cert_common_names"] == [identity]
+    rules = {r["id"]: r for r in policy["rules"]}
+    granted = {p["subjects"][0]: {r for r in p["rules"]} for p in policy["policies"]}
+
+    def allowed(identity: str, message: str) -> set[str]:
+        return {k for r in granted[identity] for k in rules[r]["key_exprs"]
+                if rules[r]["permission"] == "allow" and message in rules[r]["messages"]
+                and rules[r]["flows"] == ["ingress"] and rules[r]["id"] not in ("read",)}
+
+    assert allowed("fel-pan", "put") == {"escher/*/joint/pan/**"}
+    assert allowed("oracle-pan", "put") == {"escher/*/joint/pan/**"}
+    assert allowed("plant", "put") == {"escher/*/plant/**", "escher/*/clock"}
+    assert allowed("memory", "put") == {"escher/*/memory/**"}
+    assert allowed("vision", "put") == {"escher/*/vision/**"}
+    for reader in ("recorder", "view", "launcher", "operator"):
+        assert allowed(reader, "put") == set() and allowed(reader, "liveliness_token") <= {
+            f"escher/*/alive/{reader}"}
+    assert allowed("fel-tilt", "liveliness_token") == {"escher/*/alive/fel-tilt",
+                                                       "escher/*/lockstep/tilt/fel-tilt"}
+    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set"}
+    assert ("config-set" in granted["vision"]) and ("config-set" not in granted["operator"])
 
 
 @pytest.fixture
@@ -368,7 +420,8 @@ def test_history_on_the_plants_keys_comes_only_from_the_plant(material: security
     """Publishers keep their recent past for a restarted recorder, which asks for it with
     queries that publishers answer. An intruder's publisher on the plant's clock key keeps
     its forged samples locally (its puts are refused at the router), but its replies are
-    refused too: a recorder's history holds the plant's clock only."""
+    refused too: a recorder's history holds the plant's clock only, and it does hold the
+    plant's past (the default-deny policy grants the history machinery to the owner)."""
     from zenoh.ext import CacheConfig, HistoryConfig, MissDetectionConfig
     from zenoh.ext import declare_advanced_publisher, declare_advanced_subscriber
 
@@ -381,6 +434,17 @@ def test_history_on_the_plants_keys_comes_only_from_the_plant(material: security
     forged = Clock(t=1e6, frame=10**6, clock="lockstep", period=0.1, wall=0.0)
     got: list[Clock] = []
     plant_seen = threading.Event()
+    live: list[int] = []
+    heard = threading.Event()
+
+    def on_live(_key: str, payload: bytes) -> None:
+        live.append(decode(payload, Clock).frame)
+        heard.set()
+
+    handle = recorder.subscribe(key, on_live)
+    assert heard.wait(20), "no live clock from the plant"
+    handle.undeclare()
+    before = live[0]  # a frame published before the history subscriber exists
     try:
         pub = declare_advanced_publisher(intruder.session, key, cache=CacheConfig(max_samples=10),
                                          sample_miss_detection=MissDetectionConfig(),
@@ -404,3 +468,171 @@ def test_history_on_the_plants_keys_comes_only_from_the_plant(material: security
         recorder.close()
         intruder.close()
     assert got and all(c.frame < 10**6 for c in got), [c.frame for c in got if c.frame >= 10**6][:3]
+    assert min(c.frame for c in got) <= before, "the plant's history did not reach the recorder"
+
+
+def test_a_login_is_bound_to_its_certificate(material: security.Material,
+                                             secure_stack: dict[str, str], tmp_path: Path) -> None:
+    """vision's certificate with fel-pan's password: the router lets the session open (both
+    are valid) but grants it nothing, as neither identity: it never learns of the plant's
+    command subscriber, and nothing it puts reaches the plant."""
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    config = json.loads(material.config("vision").read_text())
+    config["transport"]["auth"] = json.loads(material.config("fel-pan").read_text())["transport"]["auth"]
+    lent = tmp_path / "vision-cert-fel-pan-login.json5"
+    lent.write_text(json.dumps(config))
+    watcher = _session(material, "operator", endpoint)
+    try:
+        _, frame = _pan(watcher, head)
+        impostor = _session(material, None, endpoint, lent)
+        try:
+            publisher = impostor.session.declare_publisher(f"escher/{head}/joint/pan/command")
+            # The real fel-pan sees the subscriber within moments (the test above): 5 s is ample.
+            deadline = time.monotonic() + 5
+            while not publisher.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert not publisher.matching_status.matching, "the impostor sees the plant's subscriber"
+            for i in range(30):
+                publisher.put(encode(JointCommand(t=0.0, frame=frame + i, joint="pan",
+                                                  kind="position", value=0.4, mode="linear")))
+            with pytest.raises(EscherError):
+                query_config(impostor, head, "plant", timeout=2)  # not even a read
+            publisher.undeclare()
+        finally:
+            impostor.close()
+        assert _received(watcher, head, f"escher/{head}/joint/pan/command") == 0
+    finally:
+        watcher.close()
+
+
+def _matched_publisher(bus: ZenohBus, key: str):
+    """A publisher on ``key`` once the session knows a subscriber for it (a client sends
+    nothing that it knows no one wants, which would prove nothing)."""
+    publisher = bus.session.declare_publisher(key)
+    deadline = time.monotonic() + 20
+    while not publisher.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert publisher.matching_status.matching, f"no subscriber for {key} became visible"
+    return publisher
+
+
+def _round_trip(bus: ZenohBus, head: str) -> None:
+    """A query answered through the router: every message this session sent before it
+    has been routed (a link's messages are handled in order)."""
+    assert query_config(bus, head, "plant", timeout=20).ok
+
+
+@pytest.mark.parametrize("relative, owner", [
+    ("vision/left/target", "vision"),
+    ("memory/prototype/pan", "memory"),
+    ("plant/joints", "plant"),
+])
+def test_only_the_owner_puts_what_the_controllers_obey(material: security.Material,
+                                                       secure_stack: dict[str, str],
+                                                       relative: str, owner: str) -> None:
+    """Observations, prototypes and joint states from any other identity, on the key or on
+    a wildcard over it, reach no subscriber; the owner's do."""
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    key = f"escher/{head}/{relative}"
+    got: list[bytes] = []
+    watcher = _session(material, "operator", endpoint)
+    heard = threading.Event()
+
+    def on(_key: str, payload: bytes) -> None:
+        got.append(payload)
+        if payload == b"owner":
+            heard.set()
+
+    handle = watcher.subscribe(key, on)
+    try:
+        for intruder in ("fel-pan", "view", "operator", "recorder", "launcher"):
+            bus = _session(material, intruder, endpoint)
+            try:
+                for expr in (key, f"escher/*/{relative}", f"escher/{head}/**"):
+                    publisher = _matched_publisher(bus, expr)
+                    publisher.put(f"intruder {intruder} {expr}".encode())
+                    publisher.undeclare()
+                _round_trip(bus, head)
+            finally:
+                bus.close()
+        bus = _session(material, owner, endpoint)
+        try:
+            publisher = _matched_publisher(bus, key)
+            publisher.put(b"owner")
+            assert heard.wait(20), "the owner's put never arrived"
+            publisher.undeclare()
+        finally:
+            bus.close()
+        assert [p for p in got if p.startswith(b"intruder")] == []
+    finally:
+        handle.undeclare()
+        watcher.close()
+
+
+def test_only_each_service_declares_its_tokens(material: security.Material,
+                                              secure_stack: dict[str, str]) -> None:
+    """Liveliness and lockstep tokens in another's name, for a joint with no controller,
+    or on a wildcard, never appear; a controller's own do."""
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    forged = ["alive/plant", "alive/vision", "alive/fel-pan", "alive/*", "lockstep/pan/fel-pan",
+              "lockstep/pan/view", "lockstep/neck/view", "lockstep/*/*", "**"]
+    watcher = _session(material, "operator", endpoint)
+    try:
+        before = set(watcher.alive(f"escher/{head}/**", timeout=5))
+        assert before == {f"escher/{head}/alive/router", f"escher/{head}/alive/plant"}, before
+        for intruder in ("view", "fel-tilt", "operator"):
+            bus = _session(material, intruder, endpoint)
+            handles = [bus.token(f"escher/{head}/{relative}") for relative in forged]
+            try:
+                _round_trip(bus, head)
+                assert set(watcher.alive(f"escher/{head}/**", timeout=5)) == before, intruder
+            finally:
+                for h in handles:
+                    h.undeclare()
+                bus.close()
+        controller = _session(material, "fel-pan", endpoint)
+        own = [f"escher/{head}/alive/fel-pan", f"escher/{head}/lockstep/pan/fel-pan"]
+        handles = [controller.token(k) for k in own]
+        try:
+            assert wait_for_token(watcher, own[1])
+            assert set(watcher.alive(f"escher/{head}/**", timeout=5)) == before | set(own)
+        finally:
+            for h in handles:
+                h.undeclare()
+            controller.close()
+    finally:
+        watcher.close()
+
+
+def test_only_a_service_answers_for_its_config(material: security.Material,
+                                              secure_stack: dict[str, str]) -> None:
+    """A queryable in the plant's name (on its config key, or on a wildcard over it) from
+    any other identity is refused: the operator hears only the plant's own answer."""
+    endpoint, head = secure_stack["endpoint"], secure_stack["head"]
+    key = f"escher/{head}/plant/config"
+    forged = encode(ConfigReply(ok=True, service="plant", mode="forged"))
+    operator = _session(material, "operator", endpoint)
+    try:
+        for intruder in ("vision", "fel-pan", "recorder"):
+            bus = _session(material, intruder, endpoint)
+            handles = []
+            for expr, reply_key in ((key, key), (f"escher/{head}/**", key),
+                                    (f"escher/{head}/**", f"escher/*/plant/config")):
+                def answer(query, reply_key=reply_key) -> None:
+                    try:
+                        query.reply(reply_key, forged)
+                    finally:
+                        query.drop()
+                handles.append(bus.serve(expr, answer))
+            try:
+                _round_trip(bus, head)
+                replies = operator.query(key, encode(ConfigRequest()), timeout=5)
+                assert replies, "the plant did not answer"
+                services = [(where, decode(data, ConfigReply).mode) for where, data in replies]
+                assert all(mode != "forged" for _, mode in services), (intruder, services)
+            finally:
+                for h in handles:
+                    h.undeclare()
+                bus.close()
+    finally:
+        operator.close()
