@@ -190,8 +190,13 @@ def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() 
         assert allowed(reader, "put") == set() and allowed(reader, "liveliness_token") <= {
             f"escher/*/alive/{reader}"}
     assert allowed("fel-tilt", "liveliness_token") == {"escher/*/alive/fel-tilt",
-                                                       "escher/*/lockstep/tilt/fel-tilt"}
-    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set"}
+                                                       "escher/*/lockstep/tilt/fel-tilt",
+                                                       "escher/*/joint/tilt/**/@adv/**"}
+    # Replies: its config, and the history its publishers keep of its own keys.
+    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set",
+                                         "escher/*/plant/**", "escher/*/clock",
+                                         "escher/*/plant/**/@adv/**", "escher/*/clock/@adv/**"}
+    assert allowed("vision", "reply") >= {"escher/*/vision/**"} and not allowed("view", "reply")
     assert ("config-set" in granted["vision"]) and ("config-set" not in granted["operator"])
 
 
