@@ -196,7 +196,8 @@ def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() 
     assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set",
                                          "escher/*/plant/**", "escher/*/clock",
                                          "escher/*/plant/**/@adv/**", "escher/*/clock/@adv/**"}
-    assert allowed("vision", "reply") >= {"escher/*/vision/**"} and not allowed("view", "reply")
+    assert allowed("vision", "reply") >= {"escher/*/vision/**"}
+    assert allowed("view", "reply") == {"escher/*/view/config", "escher/*/view/config/set"}  # its config only
     assert ("config-set" in granted["vision"]) and ("config-set" not in granted["operator"])
 
 
