@@ -112,6 +112,9 @@ class FelParams(BaseModel):
         "paper", description="the inverse model: the paper's arctan network (paper) or a population "
                              "code of the image error with completion-gated credit (radial)")
     radial_rate: float = Field(5.0, gt=0, le=20, description="radial: share of u_fb moved per update")
+    radial_predict: bool = Field(
+        False, description="radial: feed the target's own image motion too (a predictive path; helps "
+                           "pursuit, hurts saccades so far: see docs/ARCHITECTURE.md)")
     completion_tol_deg: float = Field(
         0.25, gt=0, le=10, description="radial: credit a command only once the joint is this close to it")
     seed: int = 0
@@ -339,7 +342,8 @@ class FelController:
     def _forward(self, x: JointInput) -> tuple[float, tuple]:
         if isinstance(self.net, RadialLearner):
             axis = 0 if x.horizontal else 1
-            return self.net.forward(x.error[axis], float(np.hypot(*x.error)), x.flow[axis] / FPS)
+            flow = x.flow[axis] / FPS if self.params.radial_predict else 0.0
+            return self.net.forward(x.error[axis], float(np.hypot(*x.error)), flow)
         return self.net.forward(self._features(x))
 
     def _learn(self, x: JointInput, u_fb: float) -> bool:
