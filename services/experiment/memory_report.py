@@ -8,7 +8,6 @@ through the real stack into ``out/seed<seed>/<run>/`` and returns the metrics;
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np

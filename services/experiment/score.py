@@ -285,7 +285,7 @@ def coordination(data: RunData, release_s: float, window_s: float = 1.0,
     times = np.array([data.t[s] for s in starts])
     rms_w = lambda a: np.array([np.sqrt(np.nanmean(a[s:s + per] ** 2)) if np.any(np.isfinite(a[s:s + per]))  # noqa: E731
                                 else np.nan for s in starts])
-    level_pan, level_gaze = rms_w(amp_pan), rms_w(amp_gaze)
+    level_pan = rms_w(amp_pan)
     after = times >= release_s
     if not after.any():
         return {}
