@@ -170,34 +170,72 @@ class FrameAssembler:
     """Gathers the parts of each frame (joint state, each eye's observation…) that
     arrive separately and out of step: the plant captures ahead of its answers, so the
     next frame's parts may come before this frame's last one. :meth:`add` returns a
-    frame's parts once all ``required`` ones are in, once per frame; parts of frames
-    already handed over are ignored, and at most ``keep`` frames wait at a time. A part
-    of a frame more than ``keep`` frames before the last one handed over is no late
-    part but a new run (a restarted plant counts from 0 again): the assembler starts
-    over, instead of ignoring every frame until the new run overtakes the old."""
+    frame's parts once all ``required`` ones are in, once per frame.
 
-    def __init__(self, required: tuple[str, ...], keep: int = 8) -> None:
+    The frames in progress are those up to ``ahead`` after the last one handed over
+    (``done``): at most ``ahead`` of them wait, so none is ever evicted, whatever else
+    comes. A part of any other frame (far ahead, or far behind: more than ``keep``
+    before ``done``) is refused from the frames in progress and counted
+    (``out_of_window``); it is held aside, with at most ``keep`` such frames, the one
+    whose last part came longest ago going first (counted in ``discarded``). A frame
+    held aside that completes all the same is the stream's own: the frames jumped (an
+    outage in realtime, a controller started mid-run) or went back (a restarted plant
+    counts from 0 again, ``restarts``), and the assembler goes on from there. So parts
+    for far-away frames (forged, or stale) cost at most the frames they are, never
+    the frame in progress; parts of frames already handed over are ignored."""
+
+    def __init__(self, required: tuple[str, ...], keep: int = 8, ahead: int | None = None) -> None:
         self.required = required
         self.keep = keep
+        self.ahead = keep if ahead is None else ahead
         self.done = -1
         self.restarts = 0  # how often the frames went back (a new run)
+        self.jumps = 0  # how often they jumped ahead past the frames in progress
+        self.out_of_window = 0  # parts of frames outside the frames in progress
+        self.discarded = 0  # frames held aside and evicted before they completed
         self._parts: dict[int, dict[str, object]] = {}
+        self._touched: dict[int, int] = {}  # frame -> arrival number of its newest part
+        self._arrivals = 0
+
+    def in_progress(self, frame: int) -> bool:
+        """Whether ``frame`` is one of the frames in progress (never evicted)."""
+        return self.done < frame <= self.done + self.ahead
 
     def add(self, frame: int, name: str, part: object) -> dict[str, object] | None:
         if name not in self.required:
             return None
-        if frame < self.done - self.keep:
-            self.done, self.restarts = -1, self.restarts + 1
-            self._parts.clear()
-        if frame <= self.done:
-            return None
+        if self.done - self.keep <= frame <= self.done:
+            return None  # a late part of a frame already handed over
+        current = self.in_progress(frame)
+        if not current:
+            self.out_of_window += 1
         parts = self._parts.setdefault(frame, {})
         parts[name] = part
+        self._arrivals += 1
+        self._touched[frame] = self._arrivals
         if len(parts) < len(self.required):
-            while len(self._parts) > self.keep:
-                del self._parts[min(self._parts)]
+            if not current:
+                self._evict_aside()
             return None
+        if not current:
+            if frame < self.done:
+                self.restarts += 1
+            else:
+                self.jumps += 1
         self.done = frame
         for f in [f for f in self._parts if f <= frame]:
-            del self._parts[f]
+            self._forget(f)
+        self._evict_aside()
         return parts
+
+    def _forget(self, frame: int) -> None:
+        del self._parts[frame]
+        del self._touched[frame]
+
+    def _evict_aside(self) -> None:
+        aside = [f for f in self._parts if not self.in_progress(f)]
+        while len(aside) > self.keep:
+            oldest = min(aside, key=self._touched.__getitem__)
+            aside.remove(oldest)
+            self._forget(oldest)
+            self.discarded += 1

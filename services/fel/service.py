@@ -112,7 +112,8 @@ def run(node: Node, args: argparse.Namespace) -> int:
     for eye in gather.eyes:
         node.subscribe(keys.target(eye), TargetObservation, lambda m: answer(gather.add_observation(m)))
     node.subscribe(keys.prototype(args.joint), Prototype, controller.play)
-    node.serve_config(lambda: (controller.mode, {**controller.config(), "restored_updates": restored}),
+    node.serve_config(lambda: (controller.mode, {**controller.config(), "restored_updates": restored,
+                                                 **gather.counts()}),
                       set_config)
     declare_participant(node, args.joint)
     node.ready()

@@ -45,6 +45,12 @@ class FrameGather:
         self.eyes = JOINT_EYES[joint]
         self._frames = FrameAssembler(("state", *self.eyes))
 
+    def counts(self) -> dict[str, int]:
+        """What the frame assembler refused or gave up (for the config reply)."""
+        f = self._frames
+        return {"parts_out_of_window": f.out_of_window, "frames_discarded": f.discarded,
+                "frame_jumps": f.jumps, "frame_restarts": f.restarts}
+
     def add_state(self, state: JointState) -> JointInput | None:
         return self._input(self._frames.add(state.frame, "state", state))
 
