@@ -41,7 +41,7 @@ class PendingQuery(Protocol):
 
 
 class Bus(Protocol):
-    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False) -> None: ...
+    def put(self, key: str, payload: bytes, *, express: bool = False) -> None: ...
 
     def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle: ...
 
@@ -115,26 +115,29 @@ class ZenohBus:
 
         self._zenoh = zenoh
         self.session = session
-        self._publishers: dict[tuple[str, bool, bool], Any] = {}
+        self._publishers: dict[tuple[str, bool], Any] = {}
         self._lock = threading.Lock()
 
     @classmethod
     def open(cls, settings: Any) -> "ZenohBus":
         return cls(settings.open())
 
-    def _publisher(self, key: str, express: bool, droppable: bool) -> Any:
+    def _publisher(self, key: str, express: bool) -> Any:
         with self._lock:
-            pub = self._publishers.get((key, express, droppable))
+            pub = self._publishers.get((key, express))
             if pub is None:
-                # Lockstep must not lose a message: block when congested, unless the
-                # stream prefers its newest sample (realtime camera frames).
-                cc = self._zenoh.CongestionControl.DROP if droppable else self._zenoh.CongestionControl.BLOCK
-                pub = self.session.declare_publisher(key, express=express, congestion_control=cc)
-                self._publishers[(key, express, droppable)] = pub
+                # Never BLOCK: a blocking put waits for the slowest reader of the key, any
+                # reader (a frozen `escher echo`, a client that stops reading), and the
+                # router waits with it. DROP loses samples only towards a reader whose
+                # queue is full; lockstep participants never get that far behind (the
+                # plant waits for their answers), see ARCHITECTURE.md, "Congestion".
+                pub = self.session.declare_publisher(
+                    key, express=express, congestion_control=self._zenoh.CongestionControl.DROP)
+                self._publishers[(key, express)] = pub
             return pub
 
-    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False) -> None:
-        self._publisher(key, express, droppable).put(payload)
+    def put(self, key: str, payload: bytes, *, express: bool = False) -> None:
+        self._publisher(key, express).put(payload)
 
     def subscribe(self, keyexpr: str, callback: SampleCallback) -> Handle:
         def on_sample(sample: Any) -> None:
@@ -233,7 +236,7 @@ class MemoryBus:
         with self._net["lock"]:
             return list(self._net[table])
 
-    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False) -> None:
+    def put(self, key: str, payload: bytes, *, express: bool = False) -> None:
         for expr, callback in self._snapshot("subs"):
             if keyexpr_matches(expr, key):
                 callback(key, bytes(payload))

@@ -72,14 +72,14 @@ class NodeStats:
 class Publisher(Generic[M]):
     """Publishes messages of one type on one key."""
 
-    def __init__(self, bus: Bus, key: str, cls: type[M], express: bool, droppable: bool = False) -> None:
+    def __init__(self, bus: Bus, key: str, cls: type[M], express: bool) -> None:
         self.key, self.cls = key, cls
-        self._bus, self._express, self._droppable = bus, express, droppable
+        self._bus, self._express = bus, express
 
     def put(self, message: M) -> None:
         if not isinstance(message, self.cls):
             raise TypeError(f"{self.key} carries {self.cls.__name__}, got {type(message).__name__}")
-        self._bus.put(self.key, encode(message), express=self._express, droppable=self._droppable)
+        self._bus.put(self.key, encode(message), express=self._express)
 
 
 @dataclass
@@ -148,11 +148,10 @@ class Node:
         return key[len(self.prefix) + 1 :] if key.startswith(self.prefix + "/") else key
 
     # ------------------------------------------------------------------ pub/sub
-    def publisher(self, relative: str, cls: type[M], *, express: bool = True,
-                  droppable: bool = False) -> Publisher[M]:
-        """A typed publisher. Messages are never dropped under congestion (lockstep needs
-        every one) unless ``droppable``, for streams where only the newest matters."""
-        return Publisher(self.bus, self.key(relative), cls, express, droppable)
+    def publisher(self, relative: str, cls: type[M], *, express: bool = True) -> Publisher[M]:
+        """A typed publisher. A put never waits for a reader: towards one that does not keep
+        up, samples are dropped (see :class:`escher.bus.ZenohBus`)."""
+        return Publisher(self.bus, self.key(relative), cls, express)
 
     def subscribe(
         self,

@@ -34,6 +34,24 @@ def _split(value: str | None) -> list[str]:
     return [part.strip() for part in (value or "").split(",") if part.strip()]
 
 
+_QUEUE = "transport/link/tx/queue/"
+
+
+def _congestion(mode: str) -> dict[str, object]:
+    """Every publisher drops instead of blocking (see :class:`escher.bus.ZenohBus`); these
+    make a drop towards a reader that keeps up unlikely. Each link's data queue holds 16
+    batches (1 MiB: three camera frames) instead of 2, and a session waits up to 100 ms
+    (a fragmented message 500 ms) for room towards its router, which reads every link
+    promptly. The router itself waits only Zenoh's default 1 ms before dropping
+    towards one of its readers: a reader that stops reading must not hold up the
+    router's reading of the publisher's link."""
+    entries: dict[str, object] = {_QUEUE + "size/data": 16}
+    if mode != "router":
+        entries[_QUEUE + "congestion_control/drop/wait_before_drop"] = 100_000
+        entries[_QUEUE + "congestion_control/drop/max_wait_before_drop_fragments"] = 500_000
+    return entries
+
+
 class ZenohSettings(BaseModel):
     """How to open a Zenoh session."""
 
@@ -114,6 +132,7 @@ class ZenohSettings(BaseModel):
             entries["listen/endpoints"] = list(self.listen) or [DEFAULT_ENDPOINT]
         if self.mode == "router":
             entries["adminspace/enabled"] = True
+        entries.update(_congestion(self.mode))
         entries.update(self.extra)
         for key, value in entries.items():
             try:

@@ -69,12 +69,11 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 
 class _Publishers:
-    def __init__(self, node: Node, realtime: bool) -> None:
+    def __init__(self, node: Node) -> None:
         self.clock = node.publisher(keys.CLOCK, Clock)
         self.joints = node.publisher(keys.JOINTS, JointState)
         self.truth = node.publisher(keys.TRUTH, GroundTruth)
-        # In realtime a late frame is worth less than the next one: frames may drop.
-        self.cameras = {eye: node.publisher(keys.camera(eye), Frame, droppable=realtime) for eye in EYES}
+        self.cameras = {eye: node.publisher(keys.camera(eye), Frame) for eye in EYES}
 
     def publish(self, capture: Capture, core: PlantCore) -> None:
         """Clock, joints and frames first (vision and controllers wait for them), then the
@@ -110,7 +109,7 @@ def _last_frame(args: argparse.Namespace, core: PlantCore) -> int | None:
 
 
 def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
-    pubs = _Publishers(node, realtime=core.settings.clock == "realtime")
+    pubs = _Publishers(node)
     barrier = Barrier(node)
     late = [0]
     paced = [0]  # lockstep frames paced at realtime, a joint's controller being gone

@@ -1,0 +1,67 @@
+"""A reader that stops reading (not a lockstep participant) must not stall the plant, in
+either clock: every publisher drops towards it instead of waiting (see
+docs/ARCHITECTURE.md, "Congestion"), while the participants miss nothing."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from escher.schemas import codec
+from escher.schemas.messages import Clock
+
+from escher_support import escher_command, wait_for_token
+
+FRAMES = 150  # two camera frames of ~300 KB each a frame: far more than any buffer holds
+FROZEN = Path(__file__).with_name("frozen_reader.py")
+
+
+def _start(argv: list[str], env: dict[str, str], **kw) -> subprocess.Popen:
+    return subprocess.Popen(argv, env=env, start_new_session=True, **kw)
+
+
+def _kill(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)  # a stopped process dies of SIGKILL too
+        p.wait(10)
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_a_frozen_reader_does_not_stall_the_plant(router, clock):
+    env, head = router.env(), router.head
+    frozen_token = f"escher/{head}/alive/frozen-reader"
+    procs: list[subprocess.Popen] = []
+    bus = router.client()
+    frames: list[int] = []
+    try:
+        frozen = _start([sys.executable, str(FROZEN), router.endpoint, f"escher/{head}/**", frozen_token],
+                        env, stdout=subprocess.PIPE)
+        procs.append(frozen)
+        assert frozen.stdout.readline() == b"ready\n"
+        assert wait_for_token(bus, frozen_token)
+        os.killpg(frozen.pid, signal.SIGSTOP)
+        procs += [_start(escher_command("run", "vision"), env, stderr=subprocess.DEVNULL),
+                  _start(escher_command("run", "oracle", "--joint", "pan"), env, stderr=subprocess.DEVNULL)]
+        assert wait_for_token(bus, f"escher/{head}/alive/vision")
+        assert wait_for_token(bus, f"escher/{head}/lockstep/pan/oracle-pan")
+        bus.subscribe(f"escher/{head}/clock", lambda k, p: frames.append(codec.decode(p, Clock).frame))
+        plant = subprocess.run(escher_command("run", "plant", "--clock", clock, "--participants", "1",
+                                              "--frames", str(FRAMES)),
+                               env=env, capture_output=True, text=True, timeout=300)
+        assert plant.returncode == 0, plant.stderr[-2000:]
+        # The reader was there, stopped, all along: the router did not give up on it.
+        assert bus.alive(frozen_token) and frozen.poll() is None
+    finally:
+        bus.close()
+        _kill(procs)
+    if clock == "lockstep":
+        # Vision (two camera frames a frame) and the oracle missed nothing: every frame
+        # was answered in time.
+        assert f"stopped at frame {FRAMES}: 0 misses" in plant.stderr, plant.stderr[-2000:]
+    assert frames == list(range(FRAMES)), "a reader that keeps up hears every frame"
