@@ -1,9 +1,17 @@
-"""Health sources: Zenoh liveliness tokens and Compose ``healthcheck.test`` probes.
+"""Health sources: Zenoh liveliness tokens, progress probes and Compose ``healthcheck.test``
+probes.
 
-Both report by posting :class:`Health` events onto the supervisor's queue; neither ever
-blocks the supervisor. The escher meaning of "healthy" is "its liveliness token is
-present": one Zenoh subscriber per watched key, with ``history=True`` so a token declared
-before the subscriber is seen too.
+All report by posting events onto the supervisor's queue; none ever blocks the
+supervisor. The escher meaning of "healthy" is "its liveliness token is present": one
+liveliness watch per key, with history so a token declared before the watch is seen too.
+A token says the process's session is up, not that the service is doing its work (a
+process whose loop hangs keeps its token), so a service with a token is also probed for
+*progress*: every :data:`PROGRESS_PERIOD` the launcher asks it for its config, which a
+:class:`escher.node.Node` answers only from its own loop, between the messages it
+handles. Once it has answered, :data:`PROGRESS_MISSES` unanswered periods in a row make
+it :class:`Hung`, and the supervisor kills it so that its restart policy brings it back
+(process-compose's liveness probe). Everything goes through the :class:`escher.bus.Bus`
+seam.
 """
 
 from __future__ import annotations
@@ -14,11 +22,14 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
+from escher.bus import Bus, Handle, ZenohBus
 from escher.errors import ConfigError
 from escher.launch.stack import Healthcheck
 from escher.zconf import ZenohSettings
+
+PROGRESS_PERIOD = 1.0  # s between progress probes (each waits as long for its answer)
+PROGRESS_MISSES = 5  # unanswered probes in a row that make a service hung
 
 
 @dataclass(frozen=True)
@@ -37,11 +48,56 @@ class HealthSourceFailed:
     message: str
 
 
+@dataclass(frozen=True)
+class Hung:
+    """A service's loop stopped making progress (its token may still be there)."""
+
+    service: str
+    generation: int
+    message: str
+
+
 Post = Callable[[object], None]
 
 
+def progress_key(liveliness: str) -> str | None:
+    """The config key a node with the token ``<prefix>/alive/<service>`` answers on
+    (``<prefix>/<service>/config``); None if the token is not of that form."""
+    prefix, sep, service = liveliness.rpartition("/alive/")
+    if not sep or not prefix or not service or "/" in service or "*" in liveliness:
+        return None
+    return f"{prefix}/{service}/config"
+
+
+class ProgressCheck:
+    """Pure core of the progress probe: judges a run of answered/unanswered probes.
+
+    A service is judged only once it has answered (a process that serves no config, such
+    as the router, is left to its token); then ``misses`` unanswered probes in a row, each
+    while its token was there, make it hung. An answer starts the count again, and so
+    does a probe without the token: then the launcher cannot reach it (the router is
+    away, the link is down) or it is gone, which its token already says."""
+
+    def __init__(self, misses: int = PROGRESS_MISSES) -> None:
+        self.misses = misses
+        self.answered_once = False
+        self.unanswered = 0
+
+    def record(self, answered: bool, token: bool = True) -> bool:
+        """Record one probe (``token``: the service's token was present after it); True
+        when the service is (now) hung."""
+        if answered or not token:
+            self.answered_once |= answered
+            self.unanswered = 0
+            return False
+        if self.answered_once:
+            self.unanswered += 1
+        return self.answered_once and self.unanswered >= self.misses
+
+
 class LivelinessWatcher:
-    """Watches liveliness keys through one lazily opened Zenoh client session.
+    """Watches liveliness keys, and probes progress, through one lazily opened bus (a
+    Zenoh client session unless ``open_bus`` says otherwise).
 
     The session is opened on a background thread the first time a key is watched (by then
     the router service has been started). Zenoh's own connect retry is given a deadline
@@ -49,17 +105,20 @@ class LivelinessWatcher:
     fails cleanly if it never comes.
     """
 
-    def __init__(self, settings: ZenohSettings, post: Post, open_timeout: float | None) -> None:
+    def __init__(self, settings: ZenohSettings, post: Post, open_timeout: float | None,
+                 open_bus: Callable[[ZenohSettings], Bus] = ZenohBus.open) -> None:
         retry = {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5}
         wait_ms = -1 if open_timeout is None else int(open_timeout * 1000)  # -1: no limit
         extra = {**settings.extra, "connect/timeout_ms": wait_ms,
                  "connect/retry": retry}
         self._settings = settings.model_copy(update={"mode": "client", "extra": extra})
         self._post = post
+        self._open_bus = open_bus
         self._lock = threading.Lock()
         self._keys: dict[str, str] = {}
-        self._subscribers: dict[str, Any] = {}
-        self._session: Any = None
+        self._subscribers: dict[str, Handle] = {}
+        self._bus: Bus | None = None
+        self._settled = threading.Event()  # the bus is open, or could not be
         self._opener: threading.Thread | None = None
         self._closed = False
 
@@ -69,50 +128,114 @@ class LivelinessWatcher:
             if service in self._keys:
                 return
             self._keys[service] = key
-            if self._session is not None:
+            if self._bus is not None:
                 self._declare(service, key)
-            elif self._opener is None:
-                self._opener = threading.Thread(target=self._open, name="escher-liveliness",
-                                                daemon=True)
-                self._opener.start()
+            else:
+                self._start_opening()
+
+    def _start_opening(self) -> None:  # with the lock held
+        if self._opener is None:
+            self._opener = threading.Thread(target=self._open, name="escher-liveliness",
+                                            daemon=True)
+            self._opener.start()
 
     def _open(self) -> None:
         try:
-            session = self._settings.open()
+            bus = self._open_bus(self._settings)
         except ConfigError as exc:
+            self._settled.set()
             self._post(HealthSourceFailed(
                 f"cannot watch liveliness: no Zenoh router reachable at "
                 f"{', '.join(self._settings.connect_endpoints)} ({exc})"))
             return
         with self._lock:
             if self._closed:
-                session.close()
+                bus.close()
+                self._settled.set()
                 return
-            self._session = session
+            self._bus = bus
             for service, key in self._keys.items():
                 self._declare(service, key)
+        self._settled.set()
 
     def _declare(self, service: str, key: str) -> None:
-        import zenoh
-
+        assert self._bus is not None
         post = self._post
 
-        def on_sample(sample: Any) -> None:  # runs on a Zenoh thread: never block here
-            post(Health(service, sample.kind == zenoh.SampleKind.PUT))
+        def on_change(_key: str, alive: bool) -> None:  # a transport thread: never block
+            post(Health(service, alive))
 
-        self._subscribers[service] = self._session.liveliness().declare_subscriber(
-            key, on_sample, history=True)
+        self._subscribers[service] = self._bus.watch_liveliness(key, on_change, history=True)
+
+    def probe_progress(self, service: str, generation: int, liveliness: str) -> "ProgressProbe | None":
+        """Start probing the progress of one generation of ``service``, whose token is
+        ``liveliness`` (None if that is not a node's ``alive/<service>`` token)."""
+        key = progress_key(liveliness)
+        if key is None:
+            return None
+        with self._lock:
+            if self._bus is None:
+                self._start_opening()
+        probe = ProgressProbe(service, generation, key, liveliness, self._ready_bus, self._post)
+        probe.start()
+        return probe
+
+    def _ready_bus(self, stop: threading.Event) -> Bus | None:
+        """The open bus, waiting for it (None if it cannot open, or on close or ``stop``)."""
+        while not (self._settled.wait(0.1) or stop.is_set()):
+            pass
+        with self._lock:
+            return None if self._closed or stop.is_set() else self._bus
 
     def close(self) -> None:
         """Undeclare everything and close the session (waits for running callbacks)."""
         with self._lock:
             self._closed = True
-            session, self._session = self._session, None
+            bus, self._bus = self._bus, None
             subscribers, self._subscribers = list(self._subscribers.values()), {}
         for sub in subscribers:
             sub.undeclare()
-        if session is not None:
-            session.close()
+        if bus is not None:
+            bus.close()
+
+
+class ProgressProbe:
+    """Asks one generation of a service for its config every ``period``; posts
+    :class:`Hung` once when :class:`ProgressCheck` says so, then stops."""
+
+    def __init__(self, service: str, generation: int, key: str, liveliness: str,
+                 bus: Callable[[threading.Event], Bus | None], post: Post,
+                 period: float = PROGRESS_PERIOD, misses: int = PROGRESS_MISSES) -> None:
+        self._service, self._generation, self._key = service, generation, key
+        self._liveliness = liveliness
+        self._bus, self._post = bus, post
+        self._period, self._check = period, ProgressCheck(misses)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"escher-progress-{service}",
+                                        daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _run(self) -> None:
+        bus = self._bus(self._stop)
+        delay = 0.0
+        while bus is not None and not self._stop.wait(delay):
+            started = time.monotonic()
+            try:
+                answered = bool(bus.query(self._key, timeout=self._period))
+                token = answered or bool(bus.alive(self._liveliness, timeout=self._period))
+            except Exception:  # noqa: BLE001 (zenoh's error once the launcher closed the session)
+                return
+            if self._check.record(answered, token) and not self._stop.is_set():
+                self._post(Hung(self._service, self._generation,
+                                f"answered no config query on {self._key} for "
+                                f"{self._check.unanswered} periods of {self._period:g} s"))
+                return
+            delay = max(0.0, self._period - (time.monotonic() - started))
 
 
 class CommandProbe:

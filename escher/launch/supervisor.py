@@ -18,11 +18,13 @@ from typing import IO
 
 from escher.errors import ConfigError, StackError
 from escher.launch.graph import closure, stop_waves
-from escher.launch.health import CommandProbe, Health, HealthSourceFailed, LivelinessWatcher
+from escher.launch.health import (
+    CommandProbe, Health, HealthSourceFailed, Hung, LivelinessWatcher, ProgressProbe,
+)
 from escher.launch.output import LogMux
 from escher.launch.process import Child, Exited, spawn_error
 from escher.launch.stack import Service, Stack
-from escher.launch.state import ServiceRecord, StackState, StatePaths
+from escher.launch.state import ServiceRecord, StackState, StatePaths, signal_group
 from escher.zconf import ZenohSettings
 
 FINAL = ("exited", "failed")
@@ -65,6 +67,7 @@ class _Unit:
         self.child: Child | None = None
         self.generation = 0
         self.probe: CommandProbe | None = None
+        self.progress: ProgressProbe | None = None
         self.ever_started = self.ever_healthy = False
         self.restart_at: float | None = None
         self.health_deadline: float | None = None
@@ -197,6 +200,8 @@ class Supervisor:
             self._on_exit(event)
         elif isinstance(event, Health):
             self._on_health(event)
+        elif isinstance(event, Hung):
+            self._on_hung(event)
         elif isinstance(event, HealthSourceFailed):
             self._fail(event.message)
 
@@ -298,6 +303,8 @@ class Supervisor:
             watcher = self._watcher(timeout)
             if watcher is not None:
                 watcher.watch(svc.name, svc.x.liveliness)
+                unit.progress = watcher.probe_progress(svc.name, unit.generation,
+                                                       svc.x.liveliness)
         elif svc.probe is not None and svc.healthcheck is not None:
             unit.probe = CommandProbe(svc.name, unit.generation, svc.probe, svc.healthcheck,
                                       env, self.stack.cwd(svc), self.events.put)
@@ -348,6 +355,19 @@ class Supervisor:
         self.mux.event(f"{event.service} is {'healthy' if event.healthy else 'unhealthy'}")
         self._save()
 
+    def _on_hung(self, event: Hung) -> None:
+        """A service whose loop stopped: kill it (its group), so that its exit, a failure,
+        goes through its restart policy like any other crash."""
+        unit = self.units.get(event.service)
+        if unit is None or unit.child is None or not unit.child.running or \
+                event.generation != unit.generation:
+            return
+        unit.record.healthy = False
+        unit.record.message = f"hung: {event.message}"
+        self.mux.event(f"{event.service} is hung ({event.message}); killing it")
+        self._save()
+        signal_group(unit.child.pid, signal.SIGKILL)
+
     def _on_exit(self, event: Exited) -> None:
         unit = self.units[event.service]
         if event.generation != unit.generation:
@@ -355,6 +375,8 @@ class Supervisor:
         svc, rec = unit.service, unit.record
         if unit.probe is not None:
             unit.probe.stop()
+        if unit.progress is not None:
+            unit.progress.stop()
         ran = unit.child.uptime() if unit.child else 0.0
         rec.exit_code, rec.healthy = event.code, (False if svc.has_health else None)
         unit.health_deadline = None
@@ -434,6 +456,8 @@ class Supervisor:
                 unit.record.state = "stopping"
                 if unit.probe is not None:
                     unit.probe.stop()
+                if unit.progress is not None:
+                    unit.progress.stop()
             self._save()
             for unit in units:
                 self._stop_unit(unit)
