@@ -15,7 +15,7 @@ import pytest
 from escher.schemas import codec
 from escher.schemas.messages import Clock
 
-from escher_support import escher_command, wait_for_token
+from escher_support import escher_command, poll_until, wait_for_token
 
 FRAMES = 150  # two camera frames of ~300 KB each a frame: far more than any buffer holds
 FROZEN = Path(__file__).with_name("frozen_reader.py")
@@ -55,6 +55,7 @@ def test_a_frozen_reader_does_not_stall_the_plant(router, clock):
                                               "--frames", str(FRAMES)),
                                env=env, capture_output=True, text=True, timeout=300)
         assert plant.returncode == 0, plant.stderr[-2000:]
+        poll_until(lambda: frames and frames[-1] == FRAMES - 1, 10, "the last frame's clock")
         # The reader was there, stopped, all along: the router did not give up on it.
         assert bus.alive(frozen_token) and frozen.poll() is None
     finally:
