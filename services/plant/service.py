@@ -14,6 +14,8 @@ bound a run (exit 0 at the end).
 from __future__ import annotations
 
 import argparse
+import queue
+import threading
 import time
 
 import cv2
@@ -68,23 +70,70 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     return scenario
 
 
+OUTBOX = 4  # realtime: batches (about two frames) waiting to be put, at most
+
+
 class _Publishers:
-    def __init__(self, node: Node) -> None:
+    """The plant's publications. In realtime they are encoded and put by a thread of their
+    own, in order, so the plant's loop, and the watchdog in it, never waits for a put (a
+    congested link, a router that does not read): at most :data:`OUTBOX` batches wait,
+    and a frame that finds the outbox full is not published, and is counted
+    (``unsent``). In lockstep the loop puts them itself, as the frame's answers are what
+    it waits for next (no put blocks: every publisher drops towards a stuck reader)."""
+
+    def __init__(self, node: Node, realtime: bool) -> None:
         self.clock = node.publisher(keys.CLOCK, Clock)
         self.joints = node.publisher(keys.JOINTS, JointState)
         self.truth = node.publisher(keys.TRUTH, GroundTruth)
         self.cameras = {eye: node.publisher(keys.camera(eye), Frame) for eye in EYES}
+        self.unsent = 0
+        self._outbox: queue.Queue[list | None] | None = None
+        if realtime:
+            self._outbox = queue.Queue(OUTBOX)
+            self._thread = threading.Thread(target=self._put_all, name="plant-publish", daemon=True)
+            self._thread.start()
 
     def publish(self, capture: Capture, core: PlantCore) -> None:
         """Clock, joints and frames first (vision and controllers wait for them), then the
         ground truth, which only the scorer and the oracle read."""
-        self.clock.put(capture.clock)
-        self.joints.put(capture.joints)
-        for eye, frame in capture.frames.items():
-            self.cameras[eye].put(frame)
-        truth = core.truth()
+        batch: list = [(self.clock, capture.clock), (self.joints, capture.joints)]
+        batch += [(self.cameras[eye], frame) for eye, frame in capture.frames.items()]
+        if not self._offer(batch):
+            self.unsent += 1
+            return
+        truth = core.truth()  # on the loop's thread: the core is not shared
         if truth is not None:
-            self.truth.put(truth)
+            self._offer([(self.truth, truth)])
+
+    def _offer(self, batch: list) -> bool:
+        if self._outbox is None:
+            _put(batch)
+            return True
+        try:
+            self._outbox.put_nowait(batch)
+        except queue.Full:
+            return False
+        return True
+
+    def _put_all(self) -> None:
+        assert self._outbox is not None
+        while (batch := self._outbox.get()) is not None:
+            _put(batch)
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Put what is waiting (for up to ``timeout`` s), then stop the thread."""
+        if self._outbox is None:
+            return
+        try:
+            self._outbox.put(None, timeout=timeout)
+        except queue.Full:
+            return
+        self._thread.join(timeout)
+
+
+def _put(batch: list) -> None:
+    for publisher, message in batch:
+        publisher.put(message)
 
 
 def run(node: Node, args: argparse.Namespace) -> int:
@@ -109,7 +158,14 @@ def _last_frame(args: argparse.Namespace, core: PlantCore) -> int | None:
 
 
 def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
-    pubs = _Publishers(node)
+    pubs = _Publishers(node, realtime=core.settings.clock == "realtime")
+    try:
+        return _run_clock(node, args, core, pubs)
+    finally:
+        pubs.close()
+
+
+def _run_clock(node: Node, args: argparse.Namespace, core: PlantCore, pubs: _Publishers) -> int:
     barrier = Barrier(node)
     late = [0]
     paced = [0]  # lockstep frames paced at realtime, a joint's controller being gone
@@ -130,6 +186,7 @@ def _serve(node: Node, args: argparse.Namespace, core: PlantCore) -> int:
             "frame": core.frame, "fps": core.settings.frame_rate_hz, "delay_s": core.settings.delay_s,
             "misses": barrier.misses, "late": late[0], "applied": core.applied, "stale": core.stale,
             "refused": len(core.refused), "router_outages": barrier.router_outages, "paced": paced[0],
+            "unsent": pubs.unsent,
         }
 
     def set_config(mode, params):

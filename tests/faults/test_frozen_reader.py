@@ -4,16 +4,22 @@ docs/ARCHITECTURE.md, "Congestion"), while the participants miss nothing."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
 
+from escher.bus import MemoryBus
+from escher.errors import EscherError
+from escher.node import Node, query_config
 from escher.schemas import codec
 from escher.schemas.messages import Clock
+from escher.services.plant import service as plant_service
 
 from escher_support import escher_command, poll_until, wait_for_token
 
@@ -66,3 +72,40 @@ def test_a_frozen_reader_does_not_stall_the_plant(router, clock):
         # was answered in time.
         assert f"stopped at frame {FRAMES}: 0 misses" in plant.stderr, plant.stderr[-2000:]
     assert frames == list(range(FRAMES)), "a reader that keeps up hears every frame"
+
+
+def test_a_put_that_never_returns_does_not_stop_the_realtime_loop():
+    """The realtime plant puts from a thread of its own: with one put stuck for good (a
+    reader's callback that never returns, on the in-memory bus, which delivers inside
+    the put), its loop still runs, answers queries, and counts the frames it could not
+    publish."""
+    net = MemoryBus()
+    release = threading.Event()
+    net.attach().subscribe("escher/h/plant/camera/left", lambda key, payload: release.wait())
+    peer = net.attach()
+    parser = argparse.ArgumentParser()
+    plant_service.add_arguments(parser)
+    args = parser.parse_args(["--clock", "realtime", "--stimulus", "fixed_light", "--frames", "90"])
+    node = Node("plant", "h", net.attach())
+    thread = threading.Thread(target=plant_service.run, args=(node, args))
+    thread.start()
+    try:
+        assert wait_for_token(peer, "escher/h/alive/plant", timeout=30)
+        params = poll_until(lambda: _unsent(peer), 30, "frames the plant could not publish")
+        assert params["frame"] > 0
+        later = poll_until(lambda: (p := _unsent(peer)) and p["frame"] > params["frame"] and p, 30,
+                           "the loop to go on")
+        assert later["unsent"] >= params["unsent"]
+    finally:
+        release.set()
+        node.request_stop()
+        thread.join(30)
+    assert not thread.is_alive()
+
+
+def _unsent(bus) -> dict | None:
+    try:
+        params = query_config(bus, "h", "plant", timeout=1.0).params
+    except EscherError:  # the loop did not answer within the timeout
+        return None
+    return params if params["unsent"] > 0 else None
