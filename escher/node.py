@@ -30,7 +30,7 @@ from escher.errors import DecodeError, EscherError
 from escher.schemas import keys
 from escher.schemas.base import Message
 from escher.schemas.codec import decode, encode
-from escher.schemas.messages import ConfigReply, ConfigRequest, Scalar
+from escher.schemas.messages import ConfigReply, ConfigRequest, Progress, Scalar
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger(__name__)
@@ -139,6 +139,7 @@ class Node:
         self._stop = threading.Event()
         self._closed = False
         self._config: tuple[ConfigGetter, ConfigSetter] | None = None
+        self._turns = self._handled = 0  # the loop's progress (written by the spin thread only)
 
     # ------------------------------------------------------------------ keys
     def key(self, relative: str) -> str:
@@ -245,9 +246,21 @@ class Node:
 
     # ------------------------------------------------------------------ presence
     def ready(self) -> None:
-        """Declare this node's liveliness token: the service is up and serving."""
+        """Declare this node's liveliness token: the service is up and serving. With it
+        comes the ``<service>/progress`` queryable, answered at once from the transport's
+        thread with how far the loop has got, so that the launcher can tell a loop that
+        turns from one that hangs while its token stays."""
         if self._token is None:
+            key = self.key(keys.progress(self.service))
+            self._handles.append(self.bus.serve(key, lambda q: self._answer_progress(q, key)))
             self._token = self.bus.token(self.key(keys.alive(self.service)))
+
+    def _answer_progress(self, query: PendingQuery, key: str) -> None:
+        try:
+            query.reply(key, encode(Progress(service=self.service, turns=self._turns,
+                                             handled=self._handled, pending=self._inbox.qsize())))
+        finally:
+            query.drop()
 
     def declare_token(self, relative: str) -> None:
         """An extra liveliness token under the head (withdrawn on close)."""
@@ -276,6 +289,7 @@ class Node:
 
     def spin_once(self, timeout: float | None = None) -> bool:
         """Handle one queued event; False if none came within ``timeout`` or on stop."""
+        self._turns += 1
         try:
             item = self._inbox.get(timeout=timeout) if timeout != 0 else self._inbox.get_nowait()
         except queue.Empty:
@@ -289,6 +303,7 @@ class Node:
             self._deliver(item.handler, item.message, item.key)
         elif isinstance(item, _ConfigQuery):
             self._answer(item.query, item.sets)
+        self._handled += 1
         return True
 
     def _deliver(self, handler: Callable[[Any], None], message: Any, key: str) -> None:

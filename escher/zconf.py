@@ -39,16 +39,18 @@ _QUEUE = "transport/link/tx/queue/"
 
 def _congestion(mode: str) -> dict[str, object]:
     """Every publisher drops instead of blocking (see :class:`escher.bus.ZenohBus`); these
-    make a drop towards a reader that keeps up unlikely. Each link's data queue holds 16
-    batches (1 MiB: three camera frames) instead of 2, and a session waits up to 100 ms
-    (a fragmented message 500 ms) for room towards its router, which reads every link
-    promptly. The router itself waits only Zenoh's default 1 ms before dropping
-    towards one of its readers: a reader that stops reading must not hold up the
-    router's reading of the publisher's link."""
+    make a drop towards a reader that keeps up, or lags only briefly, unlikely. Each
+    link's data queue holds 16 batches (1 MiB, three camera frames) instead of 2. The
+    router waits up to 100 ms for room towards a reader before it drops (Zenoh: 1 ms,
+    50 ms for a fragmented message), so a recorder that lags for a moment loses nothing;
+    a reader that stops reading costs that wait once, after which Zenoh drops towards it
+    at once until it reads again. A session waits longer towards its router (250 ms, a
+    fragmented message 1 s), so that the router's wait never makes a publisher drop for
+    every reader."""
     entries: dict[str, object] = {_QUEUE + "size/data": 16}
-    if mode != "router":
-        entries[_QUEUE + "congestion_control/drop/wait_before_drop"] = 100_000
-        entries[_QUEUE + "congestion_control/drop/max_wait_before_drop_fragments"] = 500_000
+    wait, fragments = (100_000, 100_000) if mode == "router" else (250_000, 1_000_000)
+    entries[_QUEUE + "congestion_control/drop/wait_before_drop"] = wait
+    entries[_QUEUE + "congestion_control/drop/max_wait_before_drop_fragments"] = fragments
     return entries
 
 

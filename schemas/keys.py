@@ -68,6 +68,11 @@ def config_set(service: str) -> str:
     return f"{service}/config/set"
 
 
+def progress(service: str) -> str:
+    """Where a node answers how far its loop has got (the launcher's progress probe)."""
+    return f"{service}/progress"
+
+
 def alive(service: str) -> str:
     return f"alive/{service}"
 

@@ -274,6 +274,20 @@ class ConfigReply(Message):
     received: dict[str, int] = Field(default_factory=dict, description="payloads accepted, per key")
 
 
+class Progress(Message):
+    """How far a node's loop has got: the launcher's progress probe (``<service>/progress``),
+    answered from the transport's thread, so it comes even when the loop is stuck."""
+
+    SCHEMA = "escher.Progress"
+    VERSION = 1
+
+    service: str
+    turns: int = Field(ge=0, description="times the node's loop has looked for work (it does "
+                       "at least every 0.1 s while it spins)")
+    handled: int = Field(ge=0, description="events the loop has handled")
+    pending: int = Field(ge=0, description="events waiting for the loop")
+
+
 MESSAGES: tuple[type[Message], ...] = (
     Clock,
     JointState,
@@ -286,5 +300,6 @@ MESSAGES: tuple[type[Message], ...] = (
     Prototype,
     ConfigRequest,
     ConfigReply,
+    Progress,
 )
 BY_SCHEMA: dict[str, type[Message]] = {m.SCHEMA: m for m in MESSAGES}

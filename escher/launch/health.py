@@ -6,12 +6,12 @@ supervisor. The escher meaning of "healthy" is "its liveliness token is present"
 liveliness watch per key, with history so a token declared before the watch is seen too.
 A token says the process's session is up, not that the service is doing its work (a
 process whose loop hangs keeps its token), so a service with a token is also probed for
-*progress*: every :data:`PROGRESS_PERIOD` the launcher asks it for its config, which a
-:class:`escher.node.Node` answers only from its own loop, between the messages it
-handles. Once it has answered, :data:`PROGRESS_MISSES` unanswered periods in a row make
-it :class:`Hung`, and the supervisor kills it so that its restart policy brings it back
-(process-compose's liveness probe). Everything goes through the :class:`escher.bus.Bus`
-seam.
+*progress*: every :data:`PROGRESS_PERIOD` the launcher asks its node how far its loop
+has got (:class:`escher.schemas.messages.Progress`, on ``<service>/progress``). Once it
+has answered, :data:`PROGRESS_MISSES` periods in a row in which its loop did not turn (or
+nothing answered) while its token was there make it :class:`Hung`, and the supervisor
+kills it so that its restart policy brings it back (process-compose's liveness probe).
+Everything goes through the :class:`escher.bus.Bus` seam.
 """
 
 from __future__ import annotations
@@ -24,12 +24,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from escher.bus import Bus, Handle, ZenohBus
-from escher.errors import ConfigError
+from escher.errors import ConfigError, DecodeError
 from escher.launch.stack import Healthcheck
+from escher.schemas.codec import decode
+from escher.schemas.messages import Progress
 from escher.zconf import ZenohSettings
 
 PROGRESS_PERIOD = 1.0  # s between progress probes (each waits as long for its answer)
-PROGRESS_MISSES = 5  # unanswered probes in a row that make a service hung
+PROGRESS_MISSES = 5  # probes in a row without progress that make a service hung
 
 
 @dataclass(frozen=True)
@@ -61,38 +63,42 @@ Post = Callable[[object], None]
 
 
 def progress_key(liveliness: str) -> str | None:
-    """The config key a node with the token ``<prefix>/alive/<service>`` answers on
-    (``<prefix>/<service>/config``); None if the token is not of that form."""
+    """The key a node with the token ``<prefix>/alive/<service>`` answers its progress on
+    (``<prefix>/<service>/progress``); None if the token is not of that form."""
     prefix, sep, service = liveliness.rpartition("/alive/")
     if not sep or not prefix or not service or "/" in service or "*" in liveliness:
         return None
-    return f"{prefix}/{service}/config"
+    return f"{prefix}/{service}/progress"
 
 
 class ProgressCheck:
-    """Pure core of the progress probe: judges a run of answered/unanswered probes.
+    """Pure core of the progress probe: judges a run of probes.
 
-    A service is judged only once it has answered (a process that serves no config, such
-    as the router, is left to its token); then ``misses`` unanswered probes in a row, each
-    while its token was there, make it hung. An answer starts the count again, and so
-    does a probe without the token: then the launcher cannot reach it (the router is
-    away, the link is down) or it is gone, which its token already says."""
+    A service is judged only once it has answered (a process that is no node, such as the
+    router, is left to its token). Then ``misses`` probes in a row without progress (the
+    same loop count, or no answer: a process stopped whole), each while its token was
+    there, make it hung. A loop that turns starts the count again, and so does a probe
+    without the token: then the launcher cannot reach the service (the router is away,
+    the link is down) or it is gone, which its token already says."""
 
     def __init__(self, misses: int = PROGRESS_MISSES) -> None:
         self.misses = misses
-        self.answered_once = False
-        self.unanswered = 0
+        self.turns: int | None = None  # the loop count last answered
+        self.stalled = 0
 
-    def record(self, answered: bool, token: bool = True) -> bool:
-        """Record one probe (``token``: the service's token was present after it); True
-        when the service is (now) hung."""
-        if answered or not token:
-            self.answered_once |= answered
-            self.unanswered = 0
+    def record(self, turns: int | None, token: bool = True) -> bool:
+        """Record one probe: ``turns`` answered (None: no answer), ``token`` whether the
+        service's token was there. True when the service is (now) hung."""
+        if not token:
+            self.stalled = 0
             return False
-        if self.answered_once:
-            self.unanswered += 1
-        return self.answered_once and self.unanswered >= self.misses
+        if turns is not None and turns != self.turns:
+            self.turns, self.stalled = turns, 0
+            return False
+        if self.turns is None:
+            return False
+        self.stalled += 1
+        return self.stalled >= self.misses
 
 
 class LivelinessWatcher:
@@ -200,7 +206,7 @@ class LivelinessWatcher:
 
 
 class ProgressProbe:
-    """Asks one generation of a service for its config every ``period``; posts
+    """Asks one generation of a service how far its loop has got every ``period``; posts
     :class:`Hung` once when :class:`ProgressCheck` says so, then stops."""
 
     def __init__(self, service: str, generation: int, key: str, liveliness: str,
@@ -226,14 +232,14 @@ class ProgressProbe:
         while bus is not None and not self._stop.wait(delay):
             started = time.monotonic()
             try:
-                answered = bool(bus.query(self._key, timeout=self._period))
-                token = answered or bool(bus.alive(self._liveliness, timeout=self._period))
+                replies = bus.query(self._key, timeout=self._period)
+                token = bool(bus.alive(self._liveliness, timeout=self._period))
             except Exception:  # noqa: BLE001 (zenoh's error once the launcher closed the session)
                 return
-            if self._check.record(answered, token) and not self._stop.is_set():
+            if self._check.record(_turns(replies), token) and not self._stop.is_set():
                 self._post(Hung(self._service, self._generation,
-                                f"answered no config query on {self._key} for "
-                                f"{self._check.unanswered} periods of {self._period:g} s"))
+                                f"its loop made no progress for {self._check.stalled} "
+                                f"probes of {self._period:g} s ({self._key})"))
                 return
             delay = max(0.0, self._period - (time.monotonic() - started))
 
@@ -289,3 +295,12 @@ class CommandProbe:
                 self._post(Health(self._service, new, self._generation))
             delay = (self._check.start_interval or self._check.interval) if in_start \
                 else self._check.interval
+
+
+def _turns(replies: list[tuple[str, bytes]]) -> int | None:
+    for _key, payload in replies:
+        try:
+            return decode(payload, Progress).turns
+        except DecodeError:
+            continue  # not a node's answer
+    return None

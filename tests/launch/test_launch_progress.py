@@ -34,20 +34,22 @@ services:
 """
 
 
-def test_progress_key_is_the_nodes_config_key():
-    assert progress_key("escher/h/alive/fel-pan") == "escher/h/fel-pan/config"
+def test_progress_key_is_where_the_node_answers():
+    assert progress_key("escher/h/alive/fel-pan") == "escher/h/fel-pan/progress"
     assert progress_key("escher/h/alive/*") is None
     assert progress_key("some/token") is None
 
 
-def test_progress_check_judges_only_a_service_that_answered_and_kept_its_token():
+def test_progress_check_judges_only_a_node_whose_loop_stopped_with_its_token_there():
     check = ProgressCheck(misses=3)
-    assert not any(check.record(False) for _ in range(10)), "never answered: not judged"
-    assert not check.record(True)
-    assert not check.record(False) and not check.record(False)
-    assert not check.record(False, token=False), "unreachable: no verdict, and the count restarts"
-    assert not check.record(False) and not check.record(False)
-    assert check.record(False)
+    assert not any(check.record(None) for _ in range(10)), "never answered: not judged"
+    assert not check.record(5)
+    assert not check.record(5) and not check.record(None), "two probes without progress"
+    assert not check.record(5, token=False), "unreachable: no verdict, and the count restarts"
+    assert not check.record(5) and not check.record(5)
+    assert check.record(5)
+    busy = ProgressCheck(misses=3)
+    assert not any(busy.record(n) for n in range(100)), "a loop that turns is never hung"
 
 
 def test_a_node_whose_loop_hangs_is_reported_hung_once():
@@ -59,13 +61,13 @@ def test_a_node_whose_loop_hangs_is_reported_hung_once():
     spin.start()
     events: list[object] = []
     launcher = net.attach()
-    probe = ProgressProbe("worker", 1, "escher/h/worker/config", "escher/h/alive/worker",
+    probe = ProgressProbe("worker", 1, "escher/h/worker/progress", "escher/h/alive/worker",
                           lambda stop: launcher, events.append, period=0.05, misses=3)
     probe.start()
     hang = threading.Event()
     try:
         assert query_config(launcher, "h", "worker").ok
-        wait_for(lambda: probe._check.answered_once, what="a first answer")
+        wait_for(lambda: probe._check.turns is not None, what="a first answer")
         assert events == []
         node.post(hang.wait)  # the loop blocks; the token stays
         wait_for(lambda: events, what="the hung report")

@@ -12,7 +12,7 @@ from escher.schemas import codec, keys
 from escher.schemas.export import export, json_schema
 from escher.schemas.messages import (
     MESSAGES, Category, Clock, ConfigReply, ConfigRequest, EyeTruth, FelDiagnostics, Frame,
-    GroundTruth, JointCommand, JointReading, JointState, Prototype, TargetObservation,
+    GroundTruth, JointCommand, JointReading, JointState, Progress, Prototype, TargetObservation,
 )
 
 JOINT_READINGS = {j: JointReading(q=0.1 * i, qdot=-0.2 * i) for i, j in
@@ -39,6 +39,7 @@ SAMPLES = {
     ConfigRequest: ConfigRequest(op="set", mode="linear", params={"gain": 2e-4, "name": "x", "on": True}),
     ConfigReply: ConfigReply(ok=True, service="fel-pan", mode="adaptive", params={"gain": 1e-4},
                              dropped={"escher/h/x": 2}),
+    Progress: Progress(service="fel-pan", turns=120, handled=90, pending=2),
 }
 
 
