@@ -76,9 +76,9 @@ OUTBOX = 4  # realtime: batches (about two frames) waiting to be put, at most
 class _Publishers:
     """The plant's publications. In realtime they are encoded and put by a thread of their
     own, in order, so the plant's loop, and the watchdog in it, never waits for a put (a
-    congested link, a router that does not read): at most :data:`OUTBOX` batches wait,
-    and a frame that finds the outbox full is not published, and is counted
-    (``unsent``). In lockstep the loop puts them itself, as the frame's answers are what
+    congested link, a router that does not read): at most :data:`OUTBOX` batches wait
+    (a frame's clock, joints and images are one, its ground truth another), and a batch
+    that finds the outbox full is not published, and is counted (``unsent``). In lockstep the loop puts them itself, as the frame's answers are what
     it waits for next (no put blocks: every publisher drops towards a stuck reader)."""
 
     def __init__(self, node: Node, realtime: bool) -> None:
@@ -102,8 +102,8 @@ class _Publishers:
             self.unsent += 1
             return
         truth = core.truth()  # on the loop's thread: the core is not shared
-        if truth is not None:
-            self._offer([(self.truth, truth)])
+        if truth is not None and not self._offer([(self.truth, truth)]):
+            self.unsent += 1
 
     def _offer(self, batch: list) -> bool:
         if self._outbox is None:
