@@ -40,6 +40,11 @@ FRAMES = 360  # 12 s of simulated time
 HEAD_KEYS = {"clock", "plant/joints", "plant/truth", *(f"plant/camera/{e}" for e in EYES),
              *(f"vision/{e}/target" for e in EYES), *(f"joint/{j}/command" for j in JOINTS),
              *(f"joint/{j}/diagnostics" for j in JOINTS)}
+#: keys this test's own client may not hear in full: it is no lockstep participant, so
+#: publishers drop towards it when it falls behind (docs/ARCHITECTURE.md, "Congestion"),
+#: which on a loaded machine it does with three heads' camera frames; vision, which is
+#: waited for, gets every one (its answers are checked in full)
+LOSSY = {f"plant/camera/{e}" for e in EYES}
 SERVICES = ("vision", *(f"fel-{j}" for j in JOINTS))
 _STOPPED = re.compile(r"stopped at frame (\d+): (\d+) misses, (\d+) late, (\d+) stale, (\d+) refused")
 
@@ -102,7 +107,7 @@ class Heard:
         """Wait until every key of the head has carried ``frames`` messages (the last
         commands and diagnostics may still be on their way when the plant exits)."""
         with self.moved:
-            self.moved.wait_for(lambda: self.counts(head) == dict.fromkeys(HEAD_KEYS, frames), timeout)
+            self.moved.wait_for(lambda: _complete(self.counts(head), frames), timeout)
         return self.counts(head)
 
     def head_keys(self, head: str) -> set[str]:
@@ -110,14 +115,32 @@ class Heard:
         return {k[len(prefix):] for k in self.digests if k.startswith(prefix)}
 
     def fingerprint(self, head: str) -> dict[str, str]:
-        """Per head-relative key, one digest of all its messages in frame order."""
+        """Per head-relative key (but the :data:`LOSSY` ones), one digest of all its
+        messages in frame order."""
         prefix = f"escher/{head}/"
         out = {}
         with self.lock:
             for key, items in self.digests.items():
-                if key.startswith(prefix):
+                if key.startswith(prefix) and key[len(prefix):] not in LOSSY:
                     out[key[len(prefix):]] = hashlib.sha256("".join(d for _, d in sorted(items)).encode()).hexdigest()
         return out
+
+    def frames(self, head: str, rel: str) -> dict[int, str]:
+        """The digest of each frame heard on one key of the head."""
+        with self.lock:
+            return dict(self.digests.get(f"escher/{head}/{rel}", []))
+
+
+def _complete(counts: dict[str, int], frames: int) -> bool:
+    """Every key heard, each once per frame (a :data:`LOSSY` one at most once)."""
+    return counts.keys() == HEAD_KEYS and all(
+        0 < n <= frames if k in LOSSY else n == frames for k, n in counts.items())
+
+
+def _same_frames(x: dict[int, str], y: dict[int, str]) -> bool:
+    """Two runs' camera frames agree on every frame both were heard on."""
+    common = x.keys() & y.keys()
+    return bool(common) and all(x[f] == y[f] for f in common)
 
 
 @contextmanager
@@ -232,7 +255,7 @@ def run_heads(routers: list[Router], heads: list[tuple[str, int, str]], tmp_path
         counts = {s.head: s.finish(timeout=240) for s in stacks}
         for s in stacks:
             # One message per key and frame, none missing, none extra (nor from elsewhere).
-            assert heard.wait_complete(s.head, FRAMES, timeout=20) == dict.fromkeys(HEAD_KEYS, FRAMES), s.head
+            assert _complete(heard.wait_complete(s.head, FRAMES, timeout=20), FRAMES), s.head
         for s in stacks:
             s.stop()
     return heard, counts, received, state
@@ -283,7 +306,8 @@ def test_three_heads_share_a_router_without_crosstalk(router, head, tmp_path):
     #    its wall stamp is left out), so one head's messages in another would show.
     prints = {h: together.fingerprint(h) for h in names}
     for x, y in ((a, b), (a, c), (b, c)):
-        assert [k for k in HEAD_KEYS if prints[x][k] == prints[y][k]] == ["clock"], (x, y)
+        assert [k for k in HEAD_KEYS - LOSSY if prints[x][k] == prints[y][k]] == ["clock"], (x, y)
+        assert not any(_same_frames(together.frames(x, k), together.frames(y, k)) for k in LOSSY), (x, y)
     pose = {h: np.array([[m.joints[j].q for j in JOINTS] for m in together.joints[h]]) for h in names}
     assert np.abs(pose[a] - pose[b]).max() > np.radians(2.0), "a and b moved alike"
 
@@ -318,3 +342,4 @@ def test_three_heads_share_a_router_without_crosstalk(router, head, tmp_path):
         assert alone_counts[h]["misses"] == 0, alone_counts[h]
         assert alone.fingerprint(h) == prints[h], \
             [k for k in HEAD_KEYS if alone.fingerprint(h).get(k) != prints[h].get(k)]
+        assert all(_same_frames(alone.frames(h, k), together.frames(h, k)) for k in LOSSY), h
