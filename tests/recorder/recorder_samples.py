@@ -21,6 +21,7 @@ from escher.schemas.messages import (
     JointCommand,
     JointReading,
     JointState,
+    Progress,
     Prototype,
     TargetObservation,
 )
@@ -57,6 +58,7 @@ def samples(t: float = 0.5, index: int = 15) -> list[tuple[str, Message]]:
         (p + "memory/prototype/pan", Prototype(t=t, frame=index, joint="pan", class_id=1, values=[0.1, 0.2])),
         (p + "recorder/config", ConfigRequest(op="get")),
         (p + "recorder/reply", ConfigReply(ok=True, service="x", params={"a": 1, "b": "c"})),
+        (p + "recorder/progress", Progress(service="x", turns=3, handled=2, pending=0)),
     ]
     assert {type(m) for _, m in out} == set(MESSAGES)
     return out
