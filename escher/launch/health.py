@@ -7,9 +7,9 @@ liveliness watch per key, with history so a token declared before the watch is s
 A token says the process's session is up, not that the service is doing its work (a
 process whose loop hangs keeps its token), so a service with a token is also probed for
 *progress*: every :data:`PROGRESS_PERIOD` the launcher asks its node how far its loop
-has got (:class:`escher.schemas.messages.Progress`, on ``<service>/progress``). Once it
-has answered, :data:`PROGRESS_MISSES` periods in a row in which its loop did not turn (or
-nothing answered) while its token was there make it :class:`Hung`, and the supervisor
+has got (:class:`escher.schemas.messages.Progress`, on ``<service>/progress``).
+:data:`PROGRESS_MISSES` answers in a row in which its loop did not turn, while its token
+was there, make it :class:`Hung`, and the supervisor
 kills it so that its restart policy brings it back (process-compose's liveness probe).
 Everything goes through the :class:`escher.bus.Bus` seam.
 """
@@ -75,11 +75,13 @@ class ProgressCheck:
     """Pure core of the progress probe: judges a run of probes.
 
     A service is judged only once it has answered (a process that is no node, such as the
-    router, is left to its token). Then ``misses`` probes in a row without progress (the
-    same loop count, or no answer: a process stopped whole), each while its token was
-    there, make it hung. A loop that turns starts the count again, and so does a probe
-    without the token: then the launcher cannot reach the service (the router is away,
-    the link is down) or it is gone, which its token already says."""
+    router, is left to its token). Then ``misses`` answers in a row with the same loop
+    count, each while its token was there, make it hung. A loop that turns starts the
+    count again, and so does a probe without an answer or without the token: then the
+    launcher cannot tell (the router is away, the link is down, queries do not get
+    through) or the service is gone, which its token already says. A probe that gets no
+    answer never counts against a service, so nothing that stops queries on their way
+    (a frozen reader on the router, say) can make the launcher kill a working one."""
 
     def __init__(self, misses: int = PROGRESS_MISSES) -> None:
         self.misses = misses
@@ -89,13 +91,11 @@ class ProgressCheck:
     def record(self, turns: int | None, token: bool = True) -> bool:
         """Record one probe: ``turns`` answered (None: no answer), ``token`` whether the
         service's token was there. True when the service is (now) hung."""
-        if not token:
+        if not token or turns is None:
             self.stalled = 0
             return False
-        if turns is not None and turns != self.turns:
+        if turns != self.turns:
             self.turns, self.stalled = turns, 0
-            return False
-        if self.turns is None:
             return False
         self.stalled += 1
         return self.stalled >= self.misses

@@ -44,8 +44,10 @@ def test_progress_check_judges_only_a_node_whose_loop_stopped_with_its_token_the
     check = ProgressCheck(misses=3)
     assert not any(check.record(None) for _ in range(10)), "never answered: not judged"
     assert not check.record(5)
-    assert not check.record(5) and not check.record(None), "two probes without progress"
+    assert not check.record(5) and not check.record(5), "two probes without progress"
     assert not check.record(5, token=False), "unreachable: no verdict, and the count restarts"
+    assert not check.record(5) and not check.record(5)
+    assert not check.record(None), "no answer: no verdict either, and the count restarts"
     assert not check.record(5) and not check.record(5)
     assert check.record(5)
     busy = ProgressCheck(misses=3)
