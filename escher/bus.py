@@ -48,8 +48,7 @@ class PendingQuery(Protocol):
 
 
 class Bus(Protocol):
-    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False,
-            history: int = 0) -> None: ...
+    def put(self, key: str, payload: bytes, *, express: bool = False, history: int = 0) -> None: ...
 
     def subscribe(self, keyexpr: str, callback: SampleCallback, *, history: bool = False) -> Handle: ...
 
@@ -123,22 +122,25 @@ class ZenohBus:
 
         self._zenoh = zenoh
         self.session = session
-        self._publishers: dict[tuple[str, bool, bool], Any] = {}
+        self._publishers: dict[tuple[str, bool], Any] = {}
         self._lock = threading.Lock()
 
     @classmethod
     def open(cls, settings: Any) -> "ZenohBus":
         return cls(settings.open())
 
-    def _publisher(self, key: str, express: bool, droppable: bool, history: int = 0) -> Any:
+    def _publisher(self, key: str, express: bool, history: int = 0) -> Any:
         with self._lock:
-            pub = self._publishers.get((key, express, droppable, history))
+            pub = self._publishers.get((key, express, history))
             if pub is None:
-                # Lockstep must not lose a message: block when congested, unless the
-                # stream prefers its newest sample (realtime camera frames).
-                cc = self._zenoh.CongestionControl.DROP if droppable else self._zenoh.CongestionControl.BLOCK
-                pub = self._declare_publisher(key, history, express=express, congestion_control=cc)
-                self._publishers[(key, express, droppable, history)] = pub
+                # Never BLOCK: a blocking put waits for the slowest reader of the key, any
+                # reader (a frozen `escher echo`, a client that stops reading), and the
+                # router waits with it. DROP loses samples only towards a reader whose
+                # queue is full; lockstep participants never get that far behind (the
+                # plant waits for their answers), see ARCHITECTURE.md, "Congestion".
+                pub = self._declare_publisher(key, history, express=express,
+                                              congestion_control=self._zenoh.CongestionControl.DROP)
+                self._publishers[(key, express, history)] = pub
             return pub
 
     def _declare_publisher(self, key: str, history: int, **options: Any) -> Any:
@@ -152,9 +154,8 @@ class ZenohBus:
                                           sample_miss_detection=MissDetectionConfig(),
                                           publisher_detection=True, **options)
 
-    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False,
-            history: int = 0) -> None:
-        self._publisher(key, express, droppable, history).put(payload)
+    def put(self, key: str, payload: bytes, *, express: bool = False, history: int = 0) -> None:
+        self._publisher(key, express, history).put(payload)
 
     def subscribe(self, keyexpr: str, callback: SampleCallback, *, history: bool = False) -> Handle:
         def on_sample(sample: Any) -> None:
@@ -259,8 +260,7 @@ class MemoryBus:
         with self._net["lock"]:
             return list(self._net[table])
 
-    def put(self, key: str, payload: bytes, *, express: bool = False, droppable: bool = False,
-            history: int = 0) -> None:
+    def put(self, key: str, payload: bytes, *, express: bool = False, history: int = 0) -> None:
         if history:
             with self._net["lock"]:
                 kept = self._net["history"].setdefault(key, deque(maxlen=history))

@@ -31,7 +31,7 @@ from escher.errors import DecodeError, EscherError
 from escher.schemas import keys
 from escher.schemas.base import Message
 from escher.schemas.codec import decode, encode
-from escher.schemas.messages import ConfigReply, ConfigRequest, Frame, Scalar
+from escher.schemas.messages import ConfigReply, ConfigRequest, Frame, Progress, Scalar
 
 M = TypeVar("M", bound=Message)
 
@@ -109,17 +109,15 @@ HISTORY = 1000
 class Publisher(Generic[M]):
     """Publishes messages of one type on one key."""
 
-    def __init__(self, bus: Bus, key: str, cls: type[M], express: bool, droppable: bool = False,
-                 history: int = 0) -> None:
+    def __init__(self, bus: Bus, key: str, cls: type[M], express: bool, history: int = 0) -> None:
         self.key, self.cls = key, cls
-        self._bus, self._express, self._droppable = bus, express, droppable
+        self._bus, self._express = bus, express
         self._history = history
 
     def put(self, message: M) -> None:
         if not isinstance(message, self.cls):
             raise TypeError(f"{self.key} carries {self.cls.__name__}, got {type(message).__name__}")
-        self._bus.put(self.key, encode(message), express=self._express, droppable=self._droppable,
-                      history=self._history)
+        self._bus.put(self.key, encode(message), express=self._express, history=self._history)
 
 
 @dataclass
@@ -179,6 +177,7 @@ class Node:
         self._stop = threading.Event()
         self._closed = False
         self._config: tuple[ConfigGetter, ConfigSetter] | None = None
+        self._turns = self._handled = 0  # the loop's progress (written by the spin thread only)
 
     # ------------------------------------------------------------------ keys
     def key(self, relative: str) -> str:
@@ -188,14 +187,12 @@ class Node:
         return key[len(self.prefix) + 1 :] if key.startswith(self.prefix + "/") else key
 
     # ------------------------------------------------------------------ pub/sub
-    def publisher(self, relative: str, cls: type[M], *, express: bool = True,
-                  droppable: bool = False) -> Publisher[M]:
-        """A typed publisher. Messages are never dropped under congestion (lockstep needs
-        every one) unless ``droppable``, for streams where only the newest matters. Its
-        last :data:`HISTORY` messages are kept for late subscribers (the recorder), camera
-        frames excepted."""
+    def publisher(self, relative: str, cls: type[M], *, express: bool = True) -> Publisher[M]:
+        """A typed publisher. A put never waits for a reader: towards one that does not keep
+        up, samples are dropped (see :class:`escher.bus.ZenohBus`). Its last :data:`HISTORY`
+        messages are kept for late subscribers (the recorder), camera frames excepted."""
         history = 0 if issubclass(cls, Frame) else HISTORY
-        return Publisher(self.bus, self.key(relative), cls, express, droppable, history)
+        return Publisher(self.bus, self.key(relative), cls, express, history)
 
     def subscribe(
         self,
@@ -292,9 +289,21 @@ class Node:
 
     # ------------------------------------------------------------------ presence
     def ready(self) -> None:
-        """Declare this node's liveliness token: the service is up and serving."""
+        """Declare this node's liveliness token: the service is up and serving. With it
+        comes the ``<service>/progress`` queryable, answered at once from the transport's
+        thread with how far the loop has got, so that the launcher can tell a loop that
+        turns from one that hangs while its token stays."""
         if self._token is None:
+            key = self.key(keys.progress(self.service))
+            self._handles.append(self.bus.serve(key, lambda q: self._answer_progress(q, key)))
             self._token = self.bus.token(self.key(keys.alive(self.service)))
+
+    def _answer_progress(self, query: PendingQuery, key: str) -> None:
+        try:
+            query.reply(key, encode(Progress(service=self.service, turns=self._turns,
+                                             handled=self._handled, pending=self._inbox.qsize())))
+        finally:
+            query.drop()
 
     def declare_token(self, relative: str) -> None:
         """An extra liveliness token under the head (withdrawn on close)."""
@@ -324,6 +333,7 @@ class Node:
 
     def spin_once(self, timeout: float | None = None) -> bool:
         """Handle one queued event; False if none came within ``timeout`` or on stop."""
+        self._turns += 1
         try:
             item = self._inbox.get(timeout=timeout) if timeout != 0 else self._inbox.get_nowait()
         except queue.Empty:
@@ -337,6 +347,7 @@ class Node:
             self._deliver(item.handler, item.message, item.key)
         elif isinstance(item, _ConfigQuery):
             self._answer(item.query, item.sets)
+        self._handled += 1
         return True
 
     def _deliver(self, handler: Callable[[Any], None], message: Any, key: str) -> None:
