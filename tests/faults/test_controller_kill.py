@@ -84,7 +84,9 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
     applied = [_first_applied(series.held["tilt"], fault) for fault, _ in gaps]
     assert all(b <= a <= b + 5 for (_, b), a in zip(gaps, applied, strict=True)), (gaps, applied)
     reference = _without_the_fault(tmp_path / "no-fault", gaps[0][0], applied[0])
-    ends = [gaps[1][0], series.frames]
+    # The last frames may have no recorded command: the stack is taken down after them,
+    # the recorder with it, while the controllers' answers to them are still on the way.
+    ends = [gaps[1][0], series.frames - 3]
     for (fault, back), end in zip(gaps, ends, strict=True):
         # (a) The watchdog holds the joint while its controller is down: held, not moving.
         held = series.held["tilt"][fault + WATCHDOG_FRAMES:back]
