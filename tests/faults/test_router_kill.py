@@ -61,9 +61,10 @@ def test_a_killed_router_is_restarted_and_the_head_resumes(stack: HeadStack):
 @pytest.mark.timeout(300)
 def test_in_realtime_a_router_outage_costs_its_frames_and_the_head_resumes(stack: HeadStack):
     """On the wall clock the plant keeps time without its router (publishing into the
-    void does not block it: nobody is subscribed), so the outage's frames are lost to
-    everyone, the recorder included; once the router is back every client reconnects
-    and the head goes on learning with the weights it had."""
+    void does not block it: nobody is subscribed), so the outage's frames are lost to the
+    controllers (the watchdog holds every joint); once the router is back every client
+    reconnects and the head goes on learning with the weights it had. The recorder gets
+    the outage's frames all the same, from the history the plant's publishers keep."""
     stack.clock = "realtime"
     stack.up()
     probe = Probe(stack.bus, stack.head)
@@ -85,13 +86,16 @@ def test_in_realtime_a_router_outage_costs_its_frames_and_the_head_resumes(stack
     assert plant["router_outages"] == 0, "a realtime plant never holds its clock"
     assert all(after[j]["updates"] > before[j]["updates"] for j in JOINTS if j != "pan")
     series = load_series(stack.recordings())
-    missing = np.flatnonzero(~series.truth[killed_at - 30:]) + killed_at - 30
-    assert missing.size >= 10, f"only {missing.size} frames missing: was the router away?"
+    # The outage: the frames the watchdog held tilt (no command reached the plant).
+    missing = np.flatnonzero(series.held["tilt"][killed_at - 30:]) + killed_at - 30
+    assert missing.size >= 10, f"only {missing.size} frames held: was the router away?"
+    recovered = series.truth[missing].mean()
+    assert recovered >= 0.9, f"the recorder has {recovered:.0%} of the outage's frames"
     last = int(missing[-1])
     for joint in JOINTS:
         assert series.commanded[joint][last + 30:].mean() > 0.8, f"{joint} answers again"
         assert series.held[joint][last + 30:].mean() < 0.2, f"{joint} released by the watchdog"
     held_after = {j: int(series.held[j][last + 1:last + 30].sum()) for j in JOINTS}
     print(f"realtime router outage: frames {int(missing[0])}..{last} ({missing.size} frames, "
-          f"{missing.size / 30:.1f} s) missing from the recording; frames still held by the "
+          f"{missing.size / 30:.1f} s) held, {recovered:.0%} of them recorded from history; frames still held by the "
           f"watchdog in the second after: {held_after}")

@@ -327,7 +327,8 @@ def test_three_heads_share_a_router_without_crosstalk(router, head, tmp_path):
 
     # 6. The controllers' checkpoints went to their own head's files in the shared state folder.
     saved = sorted(p.relative_to(state).as_posix() for p in state.rglob("*.npz"))
-    assert saved == sorted(f"checkpoints/{h}/fel-{j}.npz" for h in names for j in JOINTS)
+    expected = [f"checkpoints/{h}/fel-{j}{kind}.npz" for h in names for j in JOINTS for kind in ("", ".last-good")]
+    assert set(saved) <= set(expected) and {f"checkpoints/{h}/fel-{j}.npz" for h in names for j in JOINTS} <= set(saved)
     for j in JOINTS:
         wa, wb = (np.load(state / "checkpoints" / h / f"fel-{j}.npz") for h in (a, b))
         weights = [k for k in wa.files if k in wb.files and wa[k].dtype.kind == "f" and wa[k].size > 1]
