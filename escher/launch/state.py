@@ -105,22 +105,12 @@ def group_alive(pgid: int) -> bool:
 
 
 def group_members(pgid: int) -> list[int]:
-    """Pids in process group ``pgid`` (Linux ``/proc``; empty elsewhere)."""
-    members = []
-    for entry in Path("/proc").iterdir() if Path("/proc").is_dir() else []:
-        if not entry.name.isdigit():
-            continue
-        try:
-            fields = (entry / "stat").read_text(errors="replace").rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[2]) == pgid:
-            members.append(int(entry.name))
-    return members
+    """Pids in process group ``pgid``, zombies included (Linux ``/proc``; empty elsewhere)."""
+    return [pid for pid, (_, group) in _processes(zombies=True).items() if group == pgid]
 
 
-def _processes() -> dict[int, tuple[int, int]]:
-    """Every live process's (parent pid, process group id), from Linux ``/proc``."""
+def _processes(zombies: bool = False) -> dict[int, tuple[int, int]]:
+    """Every process's (parent pid, process group id), from Linux ``/proc``; zombies only if asked."""
     table = {}
     for entry in Path("/proc").iterdir() if Path("/proc").is_dir() else []:
         if not entry.name.isdigit():
@@ -129,7 +119,7 @@ def _processes() -> dict[int, tuple[int, int]]:
             fields = (entry / "stat").read_text(errors="replace").rsplit(")", 1)[1].split()
         except OSError:
             continue
-        if fields[0] != "Z":
+        if zombies or fields[0] != "Z":
             table[int(entry.name)] = (int(fields[1]), int(fields[2]))
     return table
 
