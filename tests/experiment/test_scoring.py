@@ -183,3 +183,54 @@ def test_physical_floor_uses_the_plant_timing_and_speeds():
     assert floor_frames(math.radians(20.0), 0.0) == 3.0  # 50 ms + 17.5° at 600 °/s
     assert floor_frames(0.0, math.radians(20.0)) == 5.0  # 50 ms + 17.5° at 200 °/s (tilt)
     assert floor_frames(math.radians(40.0), 0.0) == 4.0
+
+
+def write_recording(path, data: RunData, head: str = "syn") -> None:
+    """``data`` as a real recording: the plant's ground truth, vision's observations and the
+    controllers' diagnostics, through the recorder's own MCAP writer."""
+    from escher.schemas.codec import encode
+    from escher.schemas.messages import EyeTruth, FelDiagnostics, GroundTruth, TargetObservation
+    from escher.services.recorder.mcapio import McapFile, entries_for, to_ns
+
+    out = McapFile(path, chunk_size=1 << 20, metadata={})
+    for k in range(data.frames):
+        t = float(data.t[k])
+        eyes = {e: EyeTruth(visible=True, horizontal=float(data.horizontal[e][k]),
+                            vertical=float(data.vertical[e][k]), eccentricity=math.radians(float(data.ecc[e][k])),
+                            distance=1.5) for e in EYES}
+        messages = [(f"escher/{head}/plant/truth", GroundTruth(
+            t=t, frame=k, present=True, eyes=eyes, joints={j: float(data.q[j][k]) for j in JOINTS}))]
+        for e in EYES:
+            ex, ey = (float(v) for v in data.error[e][k])
+            messages.append((f"escher/{head}/vision/{e}/target", TargetObservation(
+                t=t, frame=k, eye=e, seen=True, centroid=(239.5 + ex, 239.5 + ey), error=(ex, ey))))
+        messages.append((f"escher/{head}/joint/vergence_right/diagnostics", FelDiagnostics(
+            t=t, frame=k, joint="vergence_right", mode="adaptive", signal=0.0, u_fb=0.0, u_nn=0.0,
+            dominance=float(data.dominance["vergence_right"][k]), weight_norm=1.0, learning_rate=0.02,
+            learning=True)))
+        for key, message in messages:
+            out.write(entries_for(key, message, encode(message), to_ns(t)), to_ns(t))
+    out.close()
+
+
+def test_the_replaced_metrics_read_the_same_from_a_real_recording(tmp_path):
+    # The vibration the eyes cancel, and the large-but-harmful network, written as an MCAP
+    # recording and scored from the file, as `escher analyze` does.
+    from escher.services.experiment.score import load
+
+    n, release = int(30 * FPS), 10.0
+    data = run_data(n)
+    vib = np.where(data.t >= release, math.radians(3.0) * (-1.0) ** np.arange(n), 0.0)
+    data.q["pan"] = vib
+    data.q["vergence_left"] = data.q["vergence_right"] = math.radians(10.0) * np.sin(2 * math.pi * 0.4 * data.t) - vib
+    data.dominance["vergence_right"] = np.clip(data.t / 2.0, 0, 1)
+    data.error["left"][:, 0] = 30.0
+    data.error["right"][:, 0] = np.where(data.t < 20.0, 45.0, 10.0)
+    write_recording(tmp_path / "run.mcap", data)
+    read = load(tmp_path / "run.mcap")
+    assert read.frames == n and not read.problems
+    assert old_coordination(read, release)["correlation"] < -0.9
+    new = coordination(read, release)
+    assert new["transient_s"] == math.inf and abs(new["pan_share_of_gaze"]) < 0.05
+    assert dominance_time(read, "vergence_right") == pytest.approx(1.0, abs=0.05)
+    assert helps_from(read) == pytest.approx(20.0, abs=1.0)
