@@ -33,7 +33,11 @@ controllers (``fel-j``, ``oracle-j``) on ``joint/j/**``; each service alone decl
 ``<service>/config`` queryables (and replies on them); only ``operator`` queries a
 ``config/set`` key (changes of mode and parameters). An allow rule covers a key
 expression only if it includes it, so a put, token or reply on a wildcard (``escher/**``)
-is refused too. A client that is not in the dictionary cannot open a session at all.
+is refused too. An owner also replies on its own keys (its publishers keep their recent
+past for a restarted recorder) and declares that history machinery's queryables and tokens
+under ``<key>/@adv/**``, which no ``**`` matches, so those are granted explicitly (and
+every identity may read there). A client that is not in the dictionary cannot open a
+session at all.
 """
 
 from __future__ import annotations
