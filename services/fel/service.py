@@ -16,6 +16,9 @@ import os
 import time
 from pathlib import Path
 
+from pydantic import ValidationError
+
+from escher.errors import ConfigError
 from escher.lockstep import declare_participant
 from escher.node import Node
 from escher.schemas import keys
@@ -72,7 +75,10 @@ def params_from_args(args: argparse.Namespace) -> FelParams:
                  "learner"):
         if getattr(args, name) is not None:
             values[name] = getattr(args, name)
-    return FelParams(**values)
+    try:
+        return FelParams(**values)
+    except ValidationError as exc:  # a combination of flags no controller can run with
+        raise ConfigError("; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors())) from exc
 
 
 def checkpoint_path(args: argparse.Namespace, head: str) -> Path | None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import threading
 
+import pytest
+
 from escher.bus import MemoryBus
 from escher.node import Node, query_config
 from escher.schemas import codec
@@ -131,3 +133,15 @@ def test_a_corrupt_checkpoint_does_not_stop_the_controller(tmp_path, caplog):
     lines = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
     assert any(str(path) in line and "unusable" in line for line in lines), lines
     assert (tmp_path / "pan.npz.corrupt").is_file() and path.is_file()
+
+
+def test_flags_no_controller_can_run_with_are_one_line():
+    from escher.errors import ConfigError
+    from escher.services.fel.service import add_arguments, params_from_args
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--joint", "tilt", "--learner", "radial", "--control", "velocity"])
+    with pytest.raises(ConfigError, match="position commands only") as caught:
+        params_from_args(args)
+    assert "\n" not in str(caught.value)
