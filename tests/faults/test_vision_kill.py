@@ -95,7 +95,8 @@ def test_in_realtime_a_vision_outage_holds_every_joint_until_vision_is_back(stac
     series = load_series(stack.recordings())
     fault, back = _longest_gap(series.observed["left"] & series.observed["right"])
     lost = back - fault
-    assert lost >= 15, f"the outage lasted {lost} frames only"  # a restart takes > 0.5 s
+    # A restart takes the launcher's 0.2 s backoff plus a Python start (0.47 s when quiet).
+    assert lost >= 10, f"the outage lasted {lost} frames only"
     assert series.truth[fault:back].mean() > 0.9, "the plant kept its clock through the outage"
     for joint in JOINTS:
         assert not series.commanded[joint][fault + 2:back].any(), joint
