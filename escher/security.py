@@ -30,8 +30,8 @@ or freezes the head is each owner's alone: only ``plant`` puts on the plant's ke
 on ``memory/**`` (its prototypes are played by the controllers), only joint *j*'s
 controllers (``fel-j``, ``oracle-j``) on ``joint/j/**``; each service alone declares its
 ``alive/<service>`` token, its lockstep token ``lockstep/<its joint>/<service>`` and its
-``<service>/config`` queryables (and replies on them); only ``operator`` queries a
-``config/set`` key (changes of mode and parameters). An allow rule covers a key
+``<service>/config`` and ``<service>/progress`` queryables (and replies on them); only
+``operator`` queries a ``config/set`` key (changes of mode and parameters). An allow rule covers a key
 expression only if it includes it, so a put, token or reply on a wildcard (``escher/**``)
 is refused too. An owner also replies on its own keys (its publishers keep their recent
 past for a restarted recorder) and declares that history machinery's queryables and tokens
@@ -111,7 +111,8 @@ def acl(identities: tuple[str, ...] = IDENTITIES) -> dict[str, object]:
                               [f"{key}/@adv/**" for key in writes(identity)]),
                   "token": (["liveliness_token"], tokens(identity)),
                   "serve": (["declare_queryable", "reply"],
-                            [f"escher/*/{keys.config(identity)}", f"escher/*/{keys.config_set(identity)}"]
+                            [f"escher/*/{keys.config(identity)}", f"escher/*/{keys.config_set(identity)}",
+                             f"escher/*/{keys.progress(identity)}"]
                             if identity in SERVICES else [])}
         for name, (messages, key_exprs) in grants.items():
             if key_exprs:

@@ -193,11 +193,12 @@ def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() 
                                                        "escher/*/lockstep/tilt/fel-tilt",
                                                        "escher/*/joint/tilt/**/@adv/**"}
     # Replies: its config, and the history its publishers keep of its own keys.
-    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set",
+    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set", "escher/*/plant/progress",
                                          "escher/*/plant/**", "escher/*/clock",
                                          "escher/*/plant/**/@adv/**", "escher/*/clock/@adv/**"}
     assert allowed("vision", "reply") >= {"escher/*/vision/**"}
-    assert allowed("view", "reply") == {"escher/*/view/config", "escher/*/view/config/set"}  # its config only
+    assert allowed("view", "reply") == {"escher/*/view/config", "escher/*/view/config/set",
+                                        "escher/*/view/progress"}  # its own queryables only
     assert ("config-set" in granted["vision"]) and ("config-set" not in granted["operator"])
 
 
@@ -642,3 +643,19 @@ def test_only_a_service_answers_for_its_config(material: security.Material,
                 bus.close()
     finally:
         operator.close()
+
+
+def test_progress_health_works_on_the_secure_router(material: security.Material,
+                                                    secure_stack: dict[str, str]) -> None:
+    """The launcher's progress probe asks each service how far its loop has got; under the
+    default-deny policy the service must be granted its own progress queryable, or the probe
+    never gets an answer and a hung service is never caught."""
+    from escher.schemas.messages import Progress
+
+    launcher = _session(material, "launcher", secure_stack["endpoint"])
+    try:
+        replies = launcher.query(f"escher/{secure_stack['head']}/plant/progress", None, timeout=5)
+    finally:
+        launcher.close()
+    assert replies, "the plant's progress queryable is not reachable on the secure router"
+    assert decode(replies[0][1], Progress).turns > 0
