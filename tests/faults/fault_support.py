@@ -76,6 +76,7 @@ class HeadStack:
     root: Path
     run: Run = field(default_factory=head_run)
     checkpoint_every: float = 0.5
+    backoff: float = 0.2  # the launcher's first restart delay, wall seconds
     recorder_args: str = ""
     controller_args: dict[str, str] = field(default_factory=dict)  # joint -> extra flags
     clock: str = "lockstep"
@@ -98,7 +99,7 @@ class HeadStack:
         (self.root / "scenario.json").write_text(self.run.scenario.model_dump_json(indent=2))
         for name, body in stack["services"].items():
             body["restart"] = "on-failure"
-            body.setdefault("x-escher", {}).update(backoff_seconds=0.2, backoff_max_seconds=1.0,
+            body.setdefault("x-escher", {}).update(backoff_seconds=self.backoff, backoff_max_seconds=max(1.0, self.backoff),
                                                    max_restarts=5)
             if name in CONTROLLERS.values():
                 body["command"] += f" --checkpoint-every {self.checkpoint_every}"

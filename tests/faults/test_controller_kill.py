@@ -39,6 +39,10 @@ AFTER_S = 10.0  # simulated seconds watched after each controller is back
 LIGHT = SmoothLight(amplitude_deg=10.0, freq_hz=(0.05, 0.15))
 WATCHDOG_FRAMES = 7  # 200 ms at 30 Hz, plus the frame in flight
 CHECKPOINT_EVERY = 0.1  # wall seconds: what a SIGKILL may lose of its learning
+# The launcher's restart delay. With 0.2 s, a quick machine restarted the controller 0.57 s
+# after the kill (a 0.37 s Python start), too short a hold to cost tracking; 0.6 s keeps
+# every hold at a second or so, as on a loaded machine, so the holds measure something.
+BACKOFF_S = 0.6
 
 
 def _tilt_error(series) -> np.ndarray:
@@ -50,6 +54,7 @@ def _tilt_error(series) -> np.ndarray:
 def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(stack: HeadStack, tmp_path):
     stack.run = head_run(light=LIGHT)
     stack.checkpoint_every = CHECKPOINT_EVERY
+    stack.backoff = BACKOFF_S
     stack.up()
     probe = Probe(stack.bus, stack.head)
     restored = []
@@ -129,7 +134,7 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
     print(report)
     assert rec1.peak > 2 * rec1.level and rec2.peak > 2 * rec2.level, "the holds cost tracking"
     # While tilt had no controller the plant ran at realtime: the hold lasted, in simulated
-    # time, about the restart's wall time (backoff 0.2 s plus a Python start), not what
+    # time, about the restart's wall time (BACKOFF_S plus a Python start), not what
     # the lockstep plant could simulate meanwhile.
     assert plant["paced"] >= (a1 - f1) + (a2 - f2) - 10, report
     # Restored, it is the controller it was: it tracks as the one that never died, frame by
