@@ -75,7 +75,6 @@ MAX_LEARNING_STEP = 1.2e-4
 # |u_nn| beyond this many output scales (5 rad, 50 rad/s) is a diverged network.
 DIVERGED_OUTPUT = 10.0
 GOOD_EVERY = 30  # learning updates between snapshots of known-good weights
-FPS = 30.0  # frames a second: the radial learner's flow input is in px per frame
 
 
 class CheckpointError(EscherError, ValueError):
@@ -111,10 +110,11 @@ class FelParams(BaseModel):
     learner: Learner = Field(
         "paper", description="the inverse model: the paper's arctan network (paper) or a population "
                              "code of the image error with completion-gated credit (radial)")
-    radial_rate: float = Field(5.0, gt=0, le=20, description="radial: share of u_fb moved per update")
+    radial_rate: float = Field(0.3, gt=0, le=20, description="radial: share of u_fb moved per update")
     radial_predict: bool = Field(
-        False, description="radial: feed the target's own image motion too (a predictive path; helps "
-                           "pursuit, hurts saccades so far: see docs/ARCHITECTURE.md)")
+        True, description="radial: lead a moving target by its motion, estimated from the joint's own "
+                           "signals (encoder plus learned displacement) over the last frames")
+    predict_window: int = Field(3, ge=2, le=30, description="radial: frame-to-frame motions the estimate uses")
     completion_tol_deg: float = Field(
         0.25, gt=0, le=10, description="radial: credit a command only once the joint is this close to it")
     seed: int = 0
@@ -171,6 +171,38 @@ class Step:
     learned: bool
 
 
+class TargetMotion:
+    """The target's motion in one joint's coordinates, estimated from that joint's own signals.
+
+    Each seen frame gives where the target is for this joint: its encoder angle when the
+    image was taken plus the displacement the controller would command for the image
+    error (reflex plus learned model, no lens). The estimate is the median of the last
+    ``window`` frame-to-frame changes, so a single jump (a flash, a discontinuity) does not
+    read as motion; a frame missing or unseen starts the estimate afresh, and it gives 0
+    until three consecutive frames agree in sign."""
+
+    def __init__(self, window: int = 3) -> None:
+        self._where: deque[float] = deque(maxlen=window + 1)
+        self._frame: int | None = None
+
+    def reset(self) -> None:
+        self._where.clear()
+        self._frame = None
+
+    def add(self, frame: int, where: float) -> float:
+        """Record frame ``frame``'s target position; the motion per frame (joint units)."""
+        if self._frame is None or frame != self._frame + 1:
+            self._where.clear()
+        self._frame = frame
+        self._where.append(where)
+        if len(self._where) < 3:
+            return 0.0
+        steps = np.diff(np.asarray(self._where))
+        if not (np.all(steps > 0) or np.all(steps < 0)):
+            return 0.0
+        return float(np.median(steps))
+
+
 @dataclass
 class _Playback:
     prototype: Prototype
@@ -190,7 +222,8 @@ class FelController:
         in_scale = np.array([240.0, 240.0, 2000.0, 2000.0, 1.0, 5.0, out_scale, out_scale])
         self.net: Network | RadialLearner
         if params.learner == "radial":
-            self.net = RadialLearner(params.sign, params.radial_rate)
+            self.net = RadialLearner(params.sign, params.radial_rate, lead=float(params.delay_frames),
+                                     lead_unit=params.gain)
         else:
             self.net = Network(in_scale, out_scale, params.hidden, rng)
         self.out_scale = out_scale
@@ -198,6 +231,7 @@ class FelController:
         self._history: deque[tuple[int, tuple | None, float]] = deque(maxlen=32)
         self._sent: deque[float] = deque([0.0, 0.0], maxlen=2)  # efference copy, newest first
         self._playback: _Playback | None = None
+        self.motion = TargetMotion(params.predict_window)
         self._schedule: list[tuple[int, str]] = []
         self._unseen = 0
         self.dominance = 0.0
@@ -295,6 +329,7 @@ class FelController:
                 return played
         self._unseen = 0 if x.seen else self._unseen + 1
         if self.mode == "held" or not x.seen:
+            self.motion.reset()
             self._remember(x.frame, None, 0.0, x.q)
             p = self.params
             if self.mode != "held" and p.recentre_after_frames and self._unseen > p.recentre_after_frames:
@@ -342,8 +377,14 @@ class FelController:
     def _forward(self, x: JointInput) -> tuple[float, tuple]:
         if isinstance(self.net, RadialLearner):
             axis = 0 if x.horizontal else 1
-            flow = x.flow[axis] / FPS if self.params.radial_predict else 0.0
-            return self.net.forward(x.error[axis], float(np.hypot(*x.error)), flow)
+            s, r = x.error[axis], float(np.hypot(*x.error))
+            motion = 0.0
+            if self.params.radial_predict:
+                # Where the target is for this joint now: the encoder plus the displacement
+                # the reflex and the learned gain would command (no lens, no model).
+                still, _ = self.net.forward(s, r)
+                motion = self.motion.add(x.frame, x.q + self.params.sign * self.params.gain * s + still)
+            return self.net.forward(s, r, motion)
         return self.net.forward(self._features(x))
 
     def _learn(self, x: JointInput, u_fb: float) -> bool:
@@ -468,7 +509,7 @@ def last_good(path: Path) -> Path:
 
 
 _STATE_KEYS = ("in_scale", "out_scale", "W1", "b1", "w2", "b2", "vW1", "vb1", "vw2", "vb2", "updates")
-_RADIAL_KEYS = ("radial_w", "radial_v", "radial_centres", "updates")
+_RADIAL_KEYS = ("radial_w", "radial_lead", "radial_visits", "radial_centres", "updates")
 
 
 def _read(path: Path) -> tuple[FelParams, dict, dict[str, np.ndarray]]:

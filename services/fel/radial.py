@@ -34,45 +34,68 @@ CENTRES = (0.0, 10.0, 22.0, 36.0, 52.0, 72.0, 96.0, 124.0, 156.0, 192.0, 232.0)
 
 
 class RadialLearner:
-    """``u_nn = sign · s · (w · φ(r))``, trained by normalised LMS on the reflex's output."""
+    """``u_nn = sign · s · (w · φ(r)) + h · m``, trained by normalised LMS on the reflex's output.
 
-    def __init__(self, sign: float = -1.0, rate: float = 5.0, eps_px: float = 8.0,
-                 centres: tuple[float, ...] = CENTRES) -> None:
+    ``m`` is the target's motion in the joint's own coordinates (per frame, in units of
+    ``lead_unit``), and ``h`` how many frames ahead of it to aim: the lead, learned from the
+    same reflex output as the gain (its starting value is the loop delay the controller
+    knows). One NLMS step over both shares each correction by how much each input made the
+    output: a still target's error trains the gain, a moving one's mostly the lead."""
+
+    def __init__(self, sign: float = -1.0, rate: float = 0.3, eps_px: float = 8.0,
+                 centres: tuple[float, ...] = CENTRES, lead: float = 0.0, lead_unit: float = 1e-3,
+                 first_rate: float = 5.0, settle_visits: float = 20.0) -> None:
         self.sign = float(sign)
         self.rate = float(rate)
+        self.first_rate = float(first_rate)
+        self.settle_visits = float(settle_visits)
         self.eps_px = float(eps_px)
+        self.lead_unit = float(lead_unit)
         self.centres = np.asarray(centres, float)
         gaps = np.diff(self.centres)
         self.widths = np.concatenate([[gaps[0]], (gaps[:-1] + gaps[1:]) / 2, [gaps[-1]]])
         self.w = np.zeros(self.centres.size)
-        self.v = np.zeros(self.centres.size)
+        self.h = np.array([float(lead)])
+        self.visits = np.zeros(self.centres.size)  # credits each bump has had, weighted by φ
         self.updates = 0
+
+    def rates(self) -> np.ndarray:
+        """Each bump's learning rate: ``first_rate`` while it is new, falling towards ``rate``
+        as it is credited (after ``settle_visits`` credits it is halfway). A rarely visited
+        region (the periphery, which only flashes reach) keeps learning fast, one flash at a
+        time; a region credited every frame (the fovea, in pursuit) settles to the slow rate,
+        at which learning on line does not ring with the loop it is part of."""
+        return self.rate + (self.first_rate - self.rate) / (1.0 + self.visits / self.settle_visits)
 
     def features(self, r: float) -> np.ndarray:
         """The normalised population code of distance ``r`` (px): sums to 1."""
         p = np.exp(-0.5 * ((abs(r) - self.centres) / self.widths) ** 2)
         return p / p.sum()
 
-    def forward(self, s: float, r: float, flow: float = 0.0) -> tuple[float, tuple[np.ndarray, float]]:
-        """The command ``u_nn`` for signal ``s`` at distance ``r`` with the target's own image
-        motion ``flow`` (px per frame, along the signal's axis), and what :meth:`learn` needs.
+    def forward(self, s: float, r: float, motion: float = 0.0) -> tuple[float, tuple[np.ndarray, float]]:
+        """The command ``u_nn`` for signal ``s`` at distance ``r`` with the target moving by
+        ``motion`` per frame (joint units), and what :meth:`learn` needs.
 
-        The flow term ``flow · (v · φ(r))`` is the predictive path: under the loop delay a
-        moving target is ahead of where it was seen, by its motion times the delay, and the
-        reflex's residual teaches how far."""
+        Under the loop delay a moving target is ahead of where it was seen by its motion
+        times the delay; the lead ``h`` says how far, and the reflex's residual teaches it."""
         phi = self.features(r)
-        grad = self.sign * np.concatenate([s * phi, flow * phi])  # d u_nn / d (w, v)
-        # |grad|² = (s² + flow²) |φ|²: the normalisation, softened by eps for tiny inputs.
-        scale = (s * s + flow * flow + self.eps_px ** 2) * float(phi @ phi)
-        return float(grad @ np.concatenate([self.w, self.v])), (grad, scale)
+        m = motion / self.lead_unit  # in lead units, comparable with the pixels of s
+        grad = np.concatenate([self.sign * s * phi, [m]])  # d u_nn / d (w, h · lead_unit)
+        # |grad|² = s²|φ|² + m²: the normalisation, softened by eps for tiny inputs.
+        scale = (s * s + self.eps_px ** 2) * float(phi @ phi) + m * m
+        return float(self.sign * s * (self.w @ phi) + self.h[0] * motion), (grad, scale)
 
     def learn(self, cache: tuple[np.ndarray, float], error: float) -> None:
         """Move the output for the cached input by about ``rate · error`` (command units)."""
         grad, scale = cache
-        step = self.rate * error * grad / scale
         n = self.w.size
-        self.w = self.w + step[:n]
-        self.v = self.v + step[n:]
+        step = error * grad / scale
+        phi = np.abs(grad[:n])
+        total = phi.sum()
+        self.w = self.w + self.rates() * step[:n]
+        self.h = self.h + self.rate * step[n:] / self.lead_unit
+        if total > 0:
+            self.visits = self.visits + phi / total
         self.updates += 1
 
     def gain(self, r: float) -> float:
@@ -80,11 +103,11 @@ class RadialLearner:
         return float(self.w @ self.features(r))
 
     def weight_norm(self) -> float:
-        return float(np.linalg.norm(np.concatenate([self.w, self.v])))
+        return float(np.linalg.norm(self.w))
 
     def state(self) -> dict[str, np.ndarray]:
-        return {"radial_w": self.w.copy(), "radial_v": self.v.copy(), "radial_centres": self.centres.copy(),
-                "updates": np.array(self.updates)}
+        return {"radial_w": self.w.copy(), "radial_lead": self.h.copy(), "radial_visits": self.visits.copy(),
+                "radial_centres": self.centres.copy(), "updates": np.array(self.updates)}
 
     def load(self, state: dict[str, np.ndarray]) -> None:
         """Restore weights saved by :meth:`state`; ValueError if the code differs."""
@@ -92,5 +115,6 @@ class RadialLearner:
                 or not np.allclose(state["radial_centres"], self.centres):
             raise ValueError("checkpoint holds another inverse model than this radial code")
         self.w = np.array(state["radial_w"], float)
-        self.v = np.array(state["radial_v"], float)
+        self.h = np.array(state["radial_lead"], float).reshape(1)
+        self.visits = np.array(state["radial_visits"], float)
         self.updates = int(state["updates"])

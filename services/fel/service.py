@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--learner", choices=LEARNERS,
                         help="inverse model: the paper's network (paper, default) or a population "
                              "code with completion-gated credit (radial; position control only)")
+    parser.add_argument("--predict", dest="radial_predict", action=argparse.BooleanOptionalAction, default=None,
+                        help="radial: lead a moving target by its motion estimated from the joint's "
+                             "own signals (default on)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", metavar="FILE",
                         help="weights file (default .escher/checkpoints/<head>/fel-<joint>.npz; 'none' disables)")
@@ -72,7 +75,7 @@ def service_name(args: argparse.Namespace) -> str:
 def params_from_args(args: argparse.Namespace) -> FelParams:
     values: dict[str, object] = {"joint": args.joint, "control": args.control, "seed": args.seed}
     for name in ("gain", "learning_rate", "hidden", "weight_decay", "delay_frames", "efference_copy",
-                 "learner"):
+                 "learner", "radial_predict"):
         if getattr(args, name) is not None:
             values[name] = getattr(args, name)
     try:

@@ -1,5 +1,6 @@
 """The radial learner on the one-joint toy eye: it converges to the exact first step and
-stays there, acquires at the physical floor, and never moves at zero error (no Zenoh)."""
+stays there, acquires at the physical floor, never moves at zero error, and leads a moving
+target by the motion it estimates from its own signals (no Zenoh)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 import toyplant as tp
 
 from escher.services.experiment.score import floor_frames
-from escher.services.fel.core import FelController, FelParams, JointInput
+from escher.services.fel.core import FelController, FelParams, JointInput, TargetMotion
 from escher.services.fel.radial import RadialLearner
 
 JUMP_FRAMES = 30  # toyplant.jumps holds each target 1 s
@@ -85,3 +86,47 @@ def test_radial_is_for_position_control():
     with pytest.raises(ValueError, match="position"):
         FelParams(joint="tilt", learner="radial", control="velocity")
     assert math.isfinite(RadialLearner().gain(100.0))
+
+
+def pursuit_rms(seed: int, seconds: float = 120.0, **params) -> tuple[float, FelController]:
+    """RMS image error (px) over the last 30 s of tracking a smoothly moving target."""
+    ctl = FelController(FelParams(joint="vergence_right", seed=seed, **params))
+    errors = tp.run(ctl, tp.smooth(seed), int(seconds * 30))
+    return float(np.sqrt(np.nanmean(errors[-900:] ** 2))), ctl
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_the_lead_tracks_a_moving_target_better_than_the_paper_network(seed):
+    led, ctl = pursuit_rms(seed, learner="radial")
+    unled, _ = pursuit_rms(seed, learner="radial", radial_predict=False)
+    paper, _ = pursuit_rms(seed, learner="paper")
+    # The loop delay alone costs the target's motion over two frames: without a lead the
+    # radial eye is no better than the paper's network, which gets some lead from its
+    # efference copy; with it, the error is a fraction of either.
+    assert led < 0.5 * unled and led < 0.5 * paper, (led, unled, paper)
+    # The lead, learned from the reflex, stays near the loop delay it started from.
+    assert 1.0 <= ctl.net.h[0] <= 3.0, ctl.net.h
+
+
+def test_a_jump_or_a_gap_is_not_read_as_motion():
+    m = TargetMotion(window=4)
+    assert [m.add(k, 0.01 * k) for k in range(4)][2:] == pytest.approx([0.01, 0.01])
+    # A jump within steady motion: the median of the steps is the motion, not the jump.
+    assert m.add(4, 0.5) == pytest.approx(0.01)
+    # Still, with noise of either sign: no motion.
+    m.reset()
+    assert [m.add(k, v) for k, v in enumerate((0.0, 1e-4, -1e-4, 2e-4, 0.0))] == [0.0] * 5
+    # A missing frame starts afresh: three frames are needed again.
+    m.reset()
+    m.add(0, 0.0), m.add(1, 0.01)
+    assert m.add(3, 0.03) == 0.0 and m.add(4, 0.04) == 0.0 and m.add(5, 0.05) == pytest.approx(0.01)
+
+
+def test_an_unseen_target_resets_the_motion_estimate():
+    ctl = FelController(FelParams(joint="vergence_right", learner="radial"))
+    for k in range(3):
+        ctl.step(JointInput(frame=k, t=k / 30, seen=True, error=(-10.0 * (k + 1), 0.0), q=0.0))
+    ctl.step(JointInput(frame=3, t=0.1, seen=False, q=0.0))
+    step = ctl.step(JointInput(frame=4, t=4 / 30, seen=True, error=(-40.0, 0.0), q=0.0))
+    still, _ = ctl.net.forward(-40.0, 40.0)  # no motion term: the estimate starts afresh
+    assert step.u_nn == pytest.approx(still) and still != 0.0

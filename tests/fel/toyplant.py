@@ -142,3 +142,4 @@ def smooth(seed: int, amplitude_deg: float = 20.0) -> Callable[[float], float]:
         return float(amp * np.sum(np.sin(2 * math.pi * freqs * t + phases)))
 
     return target
+
