@@ -110,7 +110,10 @@ class FelParams(BaseModel):
     learner: Learner = Field(
         "paper", description="the inverse model: the paper's arctan network (paper) or a population "
                              "code of the image error with completion-gated credit (radial)")
-    radial_rate: float = Field(0.3, gt=0, le=20, description="radial: share of u_fb moved per update")
+    radial_rate: float = Field(0.3, gt=0, le=20, description="radial: share of u_fb moved per update, settled")
+    radial_first_rate: float = Field(
+        2.0, gt=0, le=20, description="radial: the same for a region of the image not yet credited (it "
+                                      "settles to radial_rate over about 20 credits)")
     radial_predict: bool = Field(
         True, description="radial: lead a moving target by its motion, estimated from the joint's own "
                            "signals (encoder plus learned displacement) over the last frames")
@@ -223,7 +226,7 @@ class FelController:
         self.net: Network | RadialLearner
         if params.learner == "radial":
             self.net = RadialLearner(params.sign, params.radial_rate, lead=float(params.delay_frames),
-                                     lead_unit=params.gain)
+                                     lead_unit=params.gain, first_rate=params.radial_first_rate)
         else:
             self.net = Network(in_scale, out_scale, params.hidden, rng)
         self.out_scale = out_scale

@@ -44,7 +44,7 @@ class RadialLearner:
 
     def __init__(self, sign: float = -1.0, rate: float = 0.3, eps_px: float = 8.0,
                  centres: tuple[float, ...] = CENTRES, lead: float = 0.0, lead_unit: float = 1e-3,
-                 first_rate: float = 5.0, settle_visits: float = 20.0) -> None:
+                 first_rate: float = 2.0, settle_visits: float = 20.0) -> None:
         self.sign = float(sign)
         self.rate = float(rate)
         self.first_rate = float(first_rate)
