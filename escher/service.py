@@ -4,6 +4,7 @@ Every service module (listed in :data:`escher.services.SERVICES`) provides::
 
     def add_arguments(parser: argparse.ArgumentParser) -> None   # its own flags
     def run(node: Node, args: argparse.Namespace) -> int          # wire the core, spin
+    def check_arguments(args: argparse.Namespace) -> None         # optional: ConfigError = exit 2
 
 and gets the common flags below. ``run`` returns the exit code; the runner always
 closes the node (withdrawing its liveliness token) on the way out, on SIGTERM too.
@@ -80,6 +81,8 @@ def main(name: str, argv: list[str]) -> int:
     setup_logging(args.log_level)
     try:
         keys.check_name(args.head, "head")
+        if hasattr(module, "check_arguments"):  # files its flags name, refused before the bus opens
+            module.check_arguments(args)
         bus = ZenohBus.open(settings_from_args(args))
     except (ConfigError, ValueError) as exc:
         print(f"escher run {name}: {exc}", file=sys.stderr)

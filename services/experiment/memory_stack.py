@@ -7,7 +7,7 @@ from pathlib import Path
 
 
 from .memory_plan import MemoryRun
-from .stack import compose, launch, prepare
+from .stack import compose, head_files, launch, prepare
 
 STATE = "memory.npz"
 
@@ -42,7 +42,8 @@ def execute_memory(mr: MemoryRun, run_dir: Path, port: int, head: str, checkpoin
     prepare(checkpoints, resume)
     prepare(checkpoints, resume if mr.resume_memory_from else None, (STATE,))
     stack = compose_memory(mr, run_dir, port, head, checkpoints)
-    recording = launch(mr.name, stack, mr.run.scenario.model_dump_json(indent=2), run_dir, timeout)
+    recording = launch(mr.name, stack, mr.run.scenario.model_dump_json(indent=2), run_dir, timeout,
+                       head_files(mr.run))
     if mr.memory is not None and (checkpoints / STATE).is_file():
         shutil.copy2(checkpoints / STATE, run_dir / STATE)
     return recording

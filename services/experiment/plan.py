@@ -11,9 +11,10 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 from escher.schemas.messages import JOINTS
+from escher.services.optics.description import HeadSource
 from escher.services.plant.stimuli import PendulumParams, PeripheralFlashes, Scenario, SmoothLight
 
 Kind = Literal["fel", "oracle"]
@@ -44,6 +45,17 @@ class Run(BaseModel):
     score_from_s: float = Field(0.0, description="scoring window starts here (after learning)")
     probe_from_s: float | None = Field(
         None, description="a probe phase starts here: learning off, behaviour scored as learned")
+    datasheet: HeadSource | None = Field(
+        None, description="vision's datasheet: the lens of this head description (a path or inline), "
+                          "where it differs from the real one (the scenario's head); None: the real lens")
+
+    @model_serializer(mode="wrap")
+    def _without_default_datasheet(self, handler):  # type: ignore[no-untyped-def]
+        # Left out when unset, so plans made before heads could be named dump as they did.
+        data = handler(self)
+        if self.datasheet is None and isinstance(data, dict):
+            data.pop("datasheet", None)
+        return data
 
 
 def _joints(pan: Joint, tilt: Joint, left: Joint, right: Joint) -> dict[str, Joint]:

@@ -2,7 +2,10 @@
 
 The stack is the default head's (router, plant in lockstep, vision, one controller
 process per joint) plus a recorder that writes what scoring needs (everything but the
-camera images) to ``run.mcap``. The plant waits for the recorder and for all four
+camera images) to ``run.mcap``. A run whose scenario names a head description gets it
+as ``head.json`` in its folder, read by the plant, vision (unless the run names its own
+datasheet, ``datasheet.json``) and the oracles (``--head-file``); a run on ESCHeR's head
+gets neither file nor flag. The plant waits for the recorder and for all four
 controllers, runs the scenario for the run's duration and exits; ``--exit-code-from
 plant`` then stops the stack.
 """
@@ -20,17 +23,35 @@ import yaml
 
 from escher.errors import EscherError
 from escher.schemas.messages import JOINTS
+from escher.services.optics.description import resolve_head
 
 from .plan import Run, joint_seed
 
 RECORDED = ("clock", "plant/joints", "plant/truth", "vision/**", "joint/**", "memory/**")
 
 
-def _fel_command(run: Run, joint: str, checkpoint: Path, fps: float) -> str:
+def head_files(run: Run) -> dict[str, str]:
+    """The head description files (name: JSON) a run's stack reads: none on ESCHeR's head."""
+    files = {}
+    if run.scenario.head is not None:
+        files["head.json"] = resolve_head(run.scenario.head).model_dump_json(indent=2)
+    if run.datasheet is not None:
+        files["datasheet.json"] = resolve_head(run.datasheet).model_dump_json(indent=2)
+    return files
+
+
+def _head_flags(run: Run, run_dir: Path) -> dict[str, str]:
+    """`` --head-file FILE`` per reader (plant, vision, oracle), or "" for ESCHeR's head."""
+    real = f" --head-file {run_dir / 'head.json'}" if run.scenario.head is not None else ""
+    seen = f" --head-file {run_dir / 'datasheet.json'}" if run.datasheet is not None else real
+    return {"plant": real, "vision": seen, "oracle": real}
+
+
+def _fel_command(run: Run, joint: str, checkpoint: Path, fps: float, head_flag: str = "") -> str:
     spec = run.joints[joint]
     if spec.kind == "oracle":
         predict = " --predict acceleration" if spec.mode == "predictive" else ""
-        return f"escher run oracle --joint {joint} --input vision{predict}"
+        return f"escher run oracle --joint {joint} --input vision{predict}{head_flag}"
     mode, changes = spec.mode, []
     if spec.release_s is not None:
         changes.append(f"{mode}@{int(math.ceil(spec.release_s * fps))}")
@@ -60,22 +81,23 @@ def compose(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path, fp
         body.update(extra)
         return body
 
+    heads = _head_flags(run, run_dir)
     controllers = {}
     for joint in JOINTS:
         token = f"oracle-{joint}" if run.joints[joint].kind == "oracle" else f"fel-{joint}"
         controllers[service_name(joint)] = service(
-            _fel_command(run, joint, checkpoints / f"fel-{joint}.npz", fps), token)
+            _fel_command(run, joint, checkpoints / f"fel-{joint}.npz", fps, heads["oracle"]), token)
     keys = " ".join(f"escher/{head}/{k}" for k in RECORDED)
     services = {
         "router": {"command": f"escher router --listen {endpoint} --head {head}",
                    "environment": {"ESCHER_LOG_LEVEL": "WARNING"}, "restart": "no",
                    "x-escher": {"liveliness": f"escher/{head}/alive/router"}},
         "recorder": service(f"escher run recorder -o {run_dir / 'run.mcap'} --keys {keys}", "recorder"),
-        "vision": service("escher run vision", "vision"),
+        "vision": service(f"escher run vision{heads['vision']}", "vision"),
         **controllers,
         "plant": service(
             f"escher run plant --scenario {run_dir / 'scenario.json'} --duration {run.duration_s}"
-            f" --participants 4 --answer-timeout 5",
+            f" --participants 4 --answer-timeout 5{heads['plant']}",
             "plant",
             depends_on={name: {"condition": "service_healthy"}
                         for name in ("router", "recorder", "vision", *controllers)},
@@ -95,12 +117,16 @@ def prepare(checkpoints: Path, resume: Path | None, names: tuple[str, ...] = ("f
                 shutil.copy2(saved, checkpoints / saved.name)
 
 
-def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: float = 1800.0) -> Path:
-    """Write the run's files and run its stack to completion; returns the recording.
+def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: float = 1800.0,
+           files: dict[str, str] | None = None) -> Path:
+    """Write the run's files (the scenario, and ``files``: name to text) and run its stack to
+    completion; returns the recording.
 
     Raises EscherError (with the end of the stack's log) if the stack fails."""
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "scenario.json").write_text(scenario_json)
+    for file_name, text in (files or {}).items():
+        (run_dir / file_name).write_text(text)
     path = run_dir / "stack.yaml"
     path.write_text(yaml.safe_dump(stack, sort_keys=False))
     recording = run_dir / "run.mcap"
@@ -123,4 +149,4 @@ def execute(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path,
     """Run one gaze run to completion; returns the recording."""
     prepare(checkpoints, resume)
     stack = compose(run, run_dir, port, head, checkpoints)
-    return launch(run.name, stack, run.scenario.model_dump_json(indent=2), run_dir, timeout)
+    return launch(run.name, stack, run.scenario.model_dump_json(indent=2), run_dir, timeout, head_files(run))

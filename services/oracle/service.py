@@ -17,6 +17,9 @@ so under the loop's delay it lags a moving target. ``--predict velocity`` or
 constant-velocity or constant-acceleration fit of the last ``--predict-frames``
 triangulated points puts the target ``--predict-lead`` frames later (default 2: the
 frame that first shows the command's effect).
+
+Model: ESCHeR's lens and head, or those of the head description ``--head-file`` names
+(deploy/heads/): give it the plant's, so the oracle stays the exact reference.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from escher.schemas import keys
 from escher.schemas.messages import (
     EYES, JOINTS, GroundTruth, JointCommand, JointState, TargetObservation,
 )
+from escher.services.optics.description import HeadDescription, load_head
 from escher.services.plant.oracle import OracleGaze
 
 from .predict import PREDICTORS, TargetPredictor
@@ -41,13 +45,14 @@ class OracleJoint:
 
     def __init__(self, joint: str, pan_share: float = 0.5, predict: str = "none",
                  predict_frames: int | None = None, predict_lead: float = 2.0,
-                 predict_jump_m: float = 0.1) -> None:
+                 predict_jump_m: float = 0.1, head: HeadDescription | None = None) -> None:
         if joint not in JOINTS:
             raise ValueError(f"unknown joint {joint!r}; expected one of {JOINTS}")
         if predict not in PREDICTORS:
             raise ValueError(f"unknown predictor {predict!r}; expected one of {list(PREDICTORS)}")
         self.joint = joint
-        self.gaze = OracleGaze(pan_share=pan_share)
+        self.head = head or HeadDescription()
+        self.gaze = OracleGaze(self.head.lens, self.head.head, pan_share=pan_share)
         order = PREDICTORS[predict]
         self.predict = predict
         self.predictor = (None if order is None
@@ -97,6 +102,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--joint", required=True, choices=JOINTS)
     parser.add_argument("--input", choices=["vision", "truth"], default="vision",
                         help="target pixels from vision (default) or from the plant's ground truth")
+    parser.add_argument("--head-file", metavar="FILE",
+                        help="head description of the exact model (YAML or JSON; see deploy/heads/): "
+                             "the plant's; default: ESCHeR's")
     parser.add_argument("--pan-share", type=float, default=0.5,
                         help="share of the horizontal gaze shift taken by pan (0..1)")
     parser.add_argument("--predict", choices=list(PREDICTORS), default="none",
@@ -140,11 +148,17 @@ def service_name(args: argparse.Namespace) -> str:
 
 def core_from_args(args: argparse.Namespace) -> OracleJoint:
     """The core the flags describe; ConfigError (one line) for a combination they refuse."""
+    head = load_head(args.head_file) if args.head_file else None
     try:
         return OracleJoint(args.joint, args.pan_share, args.predict, args.predict_frames,
-                           args.predict_lead, args.predict_jump)
+                           args.predict_lead, args.predict_jump, head)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Before the bus opens: flags the core refuses, or a head file it cannot use, are one line (exit 2)."""
+    core_from_args(args)
 
 
 def run(node: Node, args: argparse.Namespace) -> int:

@@ -29,6 +29,7 @@ import numpy as np
 
 from escher.schemas.messages import EyeTruth as EyeTruthMsg
 from escher.schemas.messages import GroundTruth, JointReading
+from escher.services.optics.description import resolve_head
 
 from .head import Head
 from .kinematics import EYES, JOINTS, HeadConfig, JointLimits
@@ -60,7 +61,11 @@ class Driver(Protocol):
 
 
 class SimDriver:
-    """The simulated head: PyBullet joints, the foveated renderer, a scripted stimulus."""
+    """The simulated head: PyBullet joints, the foveated renderer, a scripted stimulus.
+
+    ``head`` and ``lens`` default to the scenario's head description if it names one,
+    else to ESCHeR's (the code's defaults).
+    """
 
     joints = JOINTS
 
@@ -72,6 +77,9 @@ class SimDriver:
         render: RenderConfig | None = None,
     ) -> None:
         self.scenario = scenario
+        if head is None and lens is None and scenario.head is not None:
+            described = resolve_head(scenario.head)  # the scenario's head, unless one is given
+            head, lens = described.head, described.lens
         self.lens = lens or LensModel()
         self.head = Head(head)
         self.renderer = Renderer(self.lens, render)

@@ -26,9 +26,11 @@ from escher.lockstep import Barrier
 from escher.node import Node
 from escher.schemas import keys
 from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState
+from escher.services.optics.description import HeadDescription, load_head, resolve_head
 
 from .core import Capture, PlantCore, PlantSettings
 from .driver import SimDriver
+from .kinematics import HeadConfig
 from .stimuli import FixedLight, Scenario, SmoothLight
 
 
@@ -38,7 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a built-in stimulus instead of a scenario file")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    parser.add_argument("--fps", type=float, default=30.0, help="frame rate, Hz (default 30)")
+    parser.add_argument("--head-file", metavar="FILE",
+                        help="head description (YAML or JSON: lens, geometry, joint limits and speeds, "
+                             "rates; see deploy/heads/); default: the scenario's head, else ESCHeR's")
+    parser.add_argument("--fps", type=float, default=None,
+                        help="frame rate, Hz (default: the head's frame_rate_hz, 30 for ESCHeR)")
     parser.add_argument("--delay", type=float, default=0.05, help="capture to command applied, s (default 0.05)")
     parser.add_argument("--answer-timeout", type=float, default=1.0,
                         help="lockstep: wall s to wait for a frame's commands before counting a miss")
@@ -68,6 +74,24 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     if args.seed is not None:
         scenario = scenario.model_copy(update={"seed": args.seed})
     return scenario
+
+
+def head_from_args(args: argparse.Namespace, scenario: Scenario) -> HeadDescription:
+    """The head the plant runs: ``--head-file``, else the scenario's, else ESCHeR's. A given
+    ``--fps`` becomes the head's frame rate, so the servo ends its moves on the frames taken."""
+    described = load_head(args.head_file) if args.head_file else resolve_head(scenario.head)
+    if args.fps is not None and args.fps != described.head.frame_rate_hz:
+        try:
+            head = HeadConfig.model_validate({**described.head.model_dump(), "frame_rate_hz": args.fps})
+        except ValueError:
+            raise ConfigError(f"--fps: expected a positive frame rate in Hz, got {args.fps}") from None
+        described = described.model_copy(update={"head": head})
+    return described
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Before the bus opens: a scenario or head file that cannot be used is one line (exit 2)."""
+    head_from_args(args, scenario_from_args(args))
 
 
 OUTBOX = 4  # realtime: batches (about two frames) waiting to be put, at most
@@ -137,11 +161,14 @@ def _put(batch: list) -> None:
 
 
 def run(node: Node, args: argparse.Namespace) -> int:
-    settings = PlantSettings(clock=args.clock, frame_rate_hz=args.fps, delay_s=args.delay,
-                             answer_timeout_s=args.answer_timeout)
     scenario = scenario_from_args(args)
+    described = head_from_args(args, scenario)
+    settings = PlantSettings(clock=args.clock, frame_rate_hz=described.head.frame_rate_hz, delay_s=args.delay,
+                             answer_timeout_s=args.answer_timeout)
     cv2.setNumThreads(max(0, args.cv_threads))
-    driver = SimDriver(scenario)
+    driver = SimDriver(scenario, described.head, described.lens)
+    if described != HeadDescription():
+        node.log.info("head %s: %s", described.name, described.model_dump_json(exclude={"name"}))
     core = PlantCore(driver, settings)
     try:
         return _serve(node, args, core)

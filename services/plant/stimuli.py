@@ -21,7 +21,9 @@ from typing import Annotated, Literal
 import numpy as np
 import pybullet
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
+
+from escher.services.optics.description import HeadSource
 
 from .render import TargetSpec
 
@@ -126,7 +128,13 @@ StimulusParams = Annotated[
 
 
 class Scenario(BaseModel):
-    """One stimulus script: parameters, seed and duration (s)."""
+    """One stimulus script: parameters, seed and duration (s), and optionally the head it runs on.
+
+    ``head`` names a head description (:mod:`escher.services.optics.description`): a file's
+    path (relative to the scenario file's folder) or the description inline; None, the
+    default, is ESCHeR's head and is left out of the dumped scenario (so every scenario
+    written before heads could be named dumps as it did).
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -134,14 +142,26 @@ class Scenario(BaseModel):
     seed: int = 0
     duration_s: float = Field(30.0, gt=0)
     stimulus: StimulusParams = Field(default_factory=SmoothLight)
+    head: HeadSource | None = Field(None, description="the head description the plant runs (None: ESCHeR's)")
+
+    @model_serializer(mode="wrap")
+    def _without_default_head(self, handler):  # type: ignore[no-untyped-def]
+        data = handler(self)
+        if self.head is None and isinstance(data, dict):
+            data.pop("head", None)
+        return data
 
     @classmethod
     def from_file(cls, path: str | Path) -> "Scenario":
-        """Load a scenario from a ``.yaml``/``.yml`` or ``.json`` file."""
+        """Load a scenario from a ``.yaml``/``.yml`` or ``.json`` file (a head path in it is
+        taken relative to the file's folder)."""
         p = Path(path)
         text = p.read_text()
         data = json.loads(text) if p.suffix == ".json" else yaml.safe_load(text)
-        return cls.model_validate(data)
+        scenario = cls.model_validate(data)
+        if isinstance(scenario.head, str) and not Path(scenario.head).is_absolute():
+            scenario = scenario.model_copy(update={"head": str((p.parent / scenario.head).resolve())})
+        return scenario
 
 
 class Stimulus:

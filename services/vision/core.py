@@ -93,8 +93,13 @@ class VisionConfig(BaseModel):
             raise ValueError(f"unknown vision parameters {sorted(unknown)}; known: {sorted(type(self).model_fields)}")
         return type(self).model_validate({**self.model_dump(), **changes})
 
-    def lens(self) -> LensModel:
-        return LensModel(width=self.width, height=self.height)
+    def lens(self, datasheet: LensModel | None = None) -> LensModel:
+        """The datasheet lens (default: ESCHeR's) at this config's frame size."""
+        if datasheet is None:
+            return LensModel(width=self.width, height=self.height)
+        if (datasheet.width, datasheet.height) == (self.width, self.height):
+            return datasheet
+        return LensModel.model_validate({**datasheet.model_dump(), "width": self.width, "height": self.height})
 
 
 @dataclass

@@ -8,7 +8,9 @@ answers to frames. The work is :class:`escher.services.vision.core.VisionCore`
 
 Uses the lens curve as the optics' datasheet (to turn features into rays and remove
 self-motion through the nonlinear lens); publishes pixels only, plus ``error_deg``
-for display and scoring.
+for display and scoring. The datasheet is ESCHeR's lens, or the lens of the head
+description ``--head-file`` names (deploy/heads/): it may differ from the plant's real
+lens, as a real datasheet does (the robustness runs put it off by up to 20 %).
 
 One process per head by default (``--eye both``): vision costs ~1.5 ms per eye, so
 one process keeps up with both eyes at many times real time, and it halves the frame
@@ -30,6 +32,8 @@ import json
 import cv2
 from escher.schemas import keys
 from escher.schemas.messages import EYES, Frame, Scalar, TargetObservation
+from escher.services.optics.description import load_head
+from escher.services.plant.lens import LensModel
 from escher.services.vision.core import VisionConfig, VisionCore
 
 from escher.errors import ConfigError
@@ -45,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="exit after answering N frames (0: run until stopped)")
     parser.add_argument("--cv-threads", type=int, default=1, metavar="N",
                         help="OpenCV worker threads (default 1: the plant and controllers share the cores)")
+    parser.add_argument("--head-file", metavar="FILE",
+                        help="head description whose lens is vision's datasheet (YAML or JSON; see "
+                             "deploy/heads/); default: ESCHeR's lens")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help=f"initial parameter, repeatable; known: {', '.join(VisionConfig.model_fields)}")
 
@@ -73,14 +80,15 @@ def parse_settings(items: list[str]) -> dict[str, Scalar]:
 class Vision:
     """The service's state: one core per served eye, rebuilt when the config changes."""
 
-    def __init__(self, eyes: tuple[str, ...], config: VisionConfig) -> None:
+    def __init__(self, eyes: tuple[str, ...], config: VisionConfig, datasheet: LensModel | None = None) -> None:
         self.eyes = eyes
         self.config = config
+        self.datasheet = datasheet or LensModel()
         self.answered = 0
         self.cores = self._build()
 
     def _build(self) -> dict[str, VisionCore]:
-        lens = self.config.lens()
+        lens = self.config.lens(self.datasheet)
         return {eye: VisionCore(eye, self.config, lens) for eye in self.eyes}
 
     def get(self) -> tuple[str | None, dict[str, Scalar]]:
@@ -94,11 +102,23 @@ class Vision:
         self.cores = self._build()
 
 
+def datasheet_from_args(args: argparse.Namespace) -> LensModel:
+    """Vision's datasheet lens: the lens of ``--head-file``'s description, else ESCHeR's."""
+    return load_head(args.head_file).lens if args.head_file else LensModel()
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Before the bus opens: a head file that cannot be used is one line (exit 2)."""
+    datasheet_from_args(args)
+
+
 def run(node: Node, args: argparse.Namespace) -> int:
     eyes = EYES if args.eye == "both" else (args.eye,)
     cv2.setNumThreads(args.cv_threads)
+    datasheet = datasheet_from_args(args)
     try:
-        vision = Vision(eyes, VisionConfig().updated(parse_settings(args.set)))
+        config = VisionConfig(width=datasheet.width, height=datasheet.height).updated(parse_settings(args.set))
+        vision = Vision(eyes, config, datasheet)
     except ValueError as exc:
         raise ConfigError(f"--set: {exc}") from exc
 

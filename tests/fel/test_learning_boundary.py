@@ -22,7 +22,7 @@ LEARNING = [ROOT / "services" / "fel", ROOT / "services" / "memory"]
 FORBIDDEN_MODULES = (
     "escher.services.plant.lens", "escher.services.plant.kinematics", "escher.services.plant.truth",
     "escher.services.plant.oracle", "escher.services.oracle", "escher.services.plant.head",
-    "pybullet",
+    "escher.services.optics", "pybullet",
 )
 FORBIDDEN_NAMES = {"error_deg", "TRUTH", "GroundTruth", "EyeTruth"}
 
