@@ -126,7 +126,7 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
     """Score every run of a report folder and write metrics.json, report.md, figures."""
     from . import report, score
     from .memory_report import memory_report
-    from .plan import Run
+    from .plan import LEARNERS, Run, run_name
 
     meta_plan = json.loads((out / "plan.json").read_text())
     per_seed = []
@@ -146,7 +146,12 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
         if first_data is None:
             first_data, first_runs = data, runs
     summary = report.aggregate(per_seed)
-    names = report.figures(first_runs, first_data, out) if first_data else []
+    names = []
+    if first_data:
+        have = {r.name for r in first_runs}
+        for learner in LEARNERS:
+            if run_name("fixation", learner) in have:
+                names += report.figures(first_runs, first_data, out, learner)
     names.append(report.table_figure(summary, out))
     memory_md, memory = "", {}
     if meta_plan.get("memory"):
@@ -170,9 +175,14 @@ def _print_headline(summary: dict) -> None:
 
     for row in report.ROWS:
         stat = summary.get(row.section, {}).get(row.name)
-        if stat is not None and row.goal is not None:
-            print(f"  {row.label}: {report._fmt(row.value(stat))} (paper {row.paper}; goal "
-                  f"{'≤' if row.cmp == 'le' else '≥'} {report._fmt(row.goal)}; {row.met(stat).strip('*')})")
+        if stat is None or row.goal is None:
+            continue
+        shown = [f"{report._fmt(row.value(stat))} ({row.met(stat).strip('*')})"]
+        radial = summary.get(f"radial.{row.section}", {}).get(row.name)
+        if radial is not None:
+            shown.append(f"radial {report._fmt(row.value(radial))} ({row.met(radial).strip('*')})")
+        print(f"  {row.label}: {'; '.join(shown)} (paper {row.paper}; goal "
+              f"{'≤' if row.cmp == 'le' else '≥'} {report._fmt(row.goal)})")
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:

@@ -18,6 +18,14 @@ from escher.services.optics.description import HeadSource
 from escher.services.plant.stimuli import PendulumParams, PeripheralFlashes, Scenario, SmoothLight
 
 Kind = Literal["fel", "oracle"]
+Learner = Literal["paper", "radial"]
+# The runs whose result is the learner's, made once per learner: the paper's scheme under
+# their own names, the radial learner's as ``radial_<name>`` (the reflex-only cells of
+# Fig 7, the oracles and velocity control are the paper's learner's only: a reflex is a
+# reflex, and the radial learner drives positions).
+LEARNED = ("fixation", "saccades", "coordination", "table_panoff_neural", "table_panon_neural",
+           "table_panon_neural_scratch")
+LEARNERS: tuple[str, ...] = ("paper", "radial")
 
 
 class Joint(BaseModel):
@@ -45,6 +53,7 @@ class Run(BaseModel):
     score_from_s: float = Field(0.0, description="scoring window starts here (after learning)")
     probe_from_s: float | None = Field(
         None, description="a probe phase starts here: learning off, behaviour scored as learned")
+    learner: Learner = Field("paper", description="the inverse model of every FEL joint (`--learner`)")
     datasheet: HeadSource | None = Field(
         None, description="vision's datasheet: the lens of this head description (a path or inline), "
                           "where it differs from the real one (the scenario's head); None: the real lens")
@@ -81,6 +90,17 @@ def joint_seed(seed: int, joint: str) -> int:
     """Each controller's own seed, derived from the run's seed and its joint: four networks
     that start bit-identical would make pan a clone of the eyes in the pan-controlled runs."""
     return int(np.random.SeedSequence([seed, JOINTS.index(joint)]).generate_state(1)[0])
+
+
+def run_name(name: str, learner: str) -> str:
+    """The name of run ``name`` (one of :data:`LEARNED`) made with ``learner``."""
+    return name if learner == "paper" else f"{learner}_{name}"
+
+
+def learned_as(run: Run, learner: Learner) -> Run:
+    """``run`` with every FEL joint on ``learner``, resuming that learner's own runs."""
+    resume = run_name(run.resume_from, learner) if run.resume_from else None
+    return run.model_copy(update={"name": run_name(run.name, learner), "learner": learner, "resume_from": resume})
 
 
 def plan(seed: int, quick: bool = False) -> list[Run]:
@@ -128,6 +148,8 @@ def plan(seed: int, quick: bool = False) -> list[Run]:
     runs.append(Run(name="table_panon_neural_scratch", experiment="table_extra", scenario=pendulum,
                     duration_s=d(40), joints=_joints(ADAPTIVE, ADAPTIVE, ADAPTIVE, ADAPTIVE),
                     score_from_s=d(20)))
+    # The same learned runs with the radial learner, side by side with the paper's.
+    runs += [learned_as(run, "radial") for run in runs if run.name in LEARNED]
     runs += [
         Run(name="oracle_fixation", experiment="oracle", scenario=light, duration_s=d(30),
             joints=_joints(ORACLE, ORACLE, ORACLE, ORACLE), score_from_s=d(5)),

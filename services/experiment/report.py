@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .plan import Run
+from .plan import LEARNERS, Run, run_name
 from .score import (
     VIBRATION_DEG, RunData, lowpass_velocity, acquisitions, coordination, dominance_time, error_power, helps_from,
     jacobian, period2_amplitude, residual_deg, rms_px,
@@ -45,10 +45,36 @@ def _ratio(a: float, b: float) -> float:
 
 
 def score_seed(runs: list[Run], data: Mapping[str, RunData]) -> dict[str, dict[str, float]]:
-    """Every metric of one seed's runs."""
+    """Every metric of one seed's runs: the paper learner's sections under their own names,
+    each other learner's (where its runs are there) as ``<learner>.<section>``."""
     by = {r.name: r for r in runs}
+    m = _learned(by, data, "paper")
+    for learner in LEARNERS[1:]:
+        if run_name("fixation", learner) in by:
+            m.update({f"{learner}.{k}": v for k, v in _learned(by, data, learner).items()})
+    vf, vp = by["velocity_fixation"], by["velocity_pendulum"]
+    pend_right = rms_px(data["table_panoff_neural"], ("right",), by["table_panoff_neural"].score_from_s)
+    m["velocity"] = {
+        "fixation_rms_px_left_linear": rms_px(data["velocity_fixation"], ("left",), vf.score_from_s),
+        "fixation_rms_px_right_adaptive": rms_px(data["velocity_fixation"], ("right",), vf.score_from_s),
+        "fixation_residual_rms_deg_right": residual_deg(data["velocity_fixation"], "right", vf.score_from_s)[1],
+        "pendulum_rms_px_left_linear": rms_px(data["velocity_pendulum"], ("left",), vp.score_from_s),
+        "pendulum_rms_px_right_adaptive": rms_px(data["velocity_pendulum"], ("right",), vp.score_from_s),
+        "position_pendulum_rms_px_right": pend_right,
+    }
+    m["velocity"]["fixation_over_position"] = (m["velocity"]["fixation_rms_px_right_adaptive"]
+                                               / m["fixation"]["rms_px_right"])
+    m["velocity"]["pendulum_over_position"] = m["velocity"]["pendulum_rms_px_right_adaptive"] / pend_right
+    return m
+
+
+def _learned(by: Mapping[str, Run], data: Mapping[str, RunData], learner: str) -> dict[str, dict[str, float]]:
+    """The sections one learner's runs make (the reflex-only cells of Fig 7 are shared)."""
+    def named(name: str) -> str:
+        return run_name(name, learner)
+
     m: dict[str, dict[str, float]] = {}
-    fx, r = data["fixation"], by["fixation"]
+    fx, r = data[named("fixation")], by[named("fixation")]
     times, p_left = error_power(fx, "left")
     _, p_right = error_power(fx, "right")
     w = times >= r.score_from_s
@@ -62,9 +88,9 @@ def score_seed(runs: list[Run], data: Mapping[str, RunData]) -> dict[str, dict[s
         "residual_rms_deg_right": residual_deg(fx, "right", r.score_from_s)[1],
         "residual_rms_deg_left": residual_deg(fx, "left", r.score_from_s)[1],
     }
-    sc = by["saccades"]
+    sc = by[named("saccades")]
     probe_s = sc.probe_from_s if sc.probe_from_s is not None else 0.0
-    every = acquisitions(data["saccades"])
+    every = acquisitions(data[named("saccades")])
     acq = [a for a in every if a.onset_s >= probe_s]
     learning = [a for a in every if a.onset_s < probe_s]
     left = _median([a.frames["left"] for a in acq])
@@ -97,20 +123,23 @@ def score_seed(runs: list[Run], data: Mapping[str, RunData]) -> dict[str, dict[s
         "learning_acquisition_frames_right": _median([a.frames["right"] for a in learning]),
         "learning_first_step_gain_right": _median([a.first_gain for a in learning]),
     }
-    co = by["coordination"]
+    co = by[named("coordination")]
     release = co.joints["pan"].release_s or 0.0
-    m["coordination"] = {**coordination(data["coordination"], release),
-                         "rms_px_after_release": rms_px(data["coordination"], ("left", "right"), release)}
+    m["coordination"] = {**coordination(data[named("coordination")], release),
+                         "rms_px_after_release": rms_px(data[named("coordination")], ("left", "right"), release)}
     table = {}
-    for name, run in by.items():
-        if run.experiment in ("table", "table_extra"):
-            table[name.removeprefix("table_")] = rms_px(data[name], ("left", "right"), run.score_from_s)
+    # The reflex-only cells are every learner's (a reflex is a reflex); the neural ones its own.
+    cells = {"panoff_linear": "table_panoff_linear", "panon_linear": "table_panon_linear",
+             **{c: named(f"table_{c}") for c in ("panoff_neural", "panon_neural", "panon_neural_scratch")}}
+    for cell, name in cells.items():
+        if name in by:
+            table[cell] = rms_px(data[name], ("left", "right"), by[name].score_from_s)
     table["ratio_pan_off"] = table["panoff_neural"] / table["panoff_linear"]
     table["ratio_pan_on"] = table["panon_neural"] / table["panon_linear"]
     if "panon_neural_scratch" in table:
         table["ratio_pan_on_scratch"] = table["panon_neural_scratch"] / table["panon_linear"]
     m["table"] = table
-    jac = jacobian([data["saccades"]], start_s=probe_s)
+    jac = jacobian([data[named("saccades")]], start_s=probe_s)
     m["jacobian"] = {"samples": float(jac["samples"]), "median_ratio_learned_over_true": jac["median_ratio"],
                      "median_relative_error": jac["median_abs_error"]}
     for band in jac["bands"]:  # type: ignore[union-attr]
@@ -131,19 +160,6 @@ def score_seed(runs: list[Run], data: Mapping[str, RunData]) -> dict[str, dict[s
             f"learned_over_{prefix}_pendulum": table["panon_neural"] / pend,
         })
     m["oracle"] = oracle
-    vf, vp = by["velocity_fixation"], by["velocity_pendulum"]
-    pend_right = rms_px(data["table_panoff_neural"], ("right",), by["table_panoff_neural"].score_from_s)
-    m["velocity"] = {
-        "fixation_rms_px_left_linear": rms_px(data["velocity_fixation"], ("left",), vf.score_from_s),
-        "fixation_rms_px_right_adaptive": rms_px(data["velocity_fixation"], ("right",), vf.score_from_s),
-        "fixation_residual_rms_deg_right": residual_deg(data["velocity_fixation"], "right", vf.score_from_s)[1],
-        "pendulum_rms_px_left_linear": rms_px(data["velocity_pendulum"], ("left",), vp.score_from_s),
-        "pendulum_rms_px_right_adaptive": rms_px(data["velocity_pendulum"], ("right",), vp.score_from_s),
-        "position_pendulum_rms_px_right": pend_right,
-    }
-    m["velocity"]["fixation_over_position"] = (m["velocity"]["fixation_rms_px_right_adaptive"]
-                                               / m["fixation"]["rms_px_right"])
-    m["velocity"]["pendulum_over_position"] = m["velocity"]["pendulum_rms_px_right_adaptive"] / pend_right
     return m
 
 
@@ -296,18 +312,31 @@ def markdown(summary: dict, meta: dict, memory_section: str = "") -> str:
         "Every number is the median over seeds with its range [min–max]; rows marked *worst seed* are judged "
         "on the worst seed. *never* means the event did not happen within the run. Each number is "
         "recomputed from the runs' recordings by `escher analyze`.", "",
-        f"| figure | paper | goal | escher | {verdict} |", "|---|---|---|---|---|",
+        "Two learners side by side: the paper's scheme (`--learner paper`, its three-layer network) and "
+        "the radial learner (`--learner radial`: a population code of the image error, completion-gated "
+        "credit and a lead learned from the reflex; see docs/ARCHITECTURE.md, \"Controllers\"). Both learn "
+        "from the reflex alone; the reflex-only cells, the oracles and velocity control are the same runs "
+        "for both (velocity control: the paper's learner only).", "",
+        f"| figure | paper | goal | escher, paper's learner | {verdict} | escher, radial learner | {verdict} |",
+        "|---|---|---|---|---|---|---|",
     ]
+    learners = [""] + [f"{name}." for name in LEARNERS[1:] if any(k.startswith(f"{name}.") for k in summary)]
     for row in ROWS:
-        stat = summary.get(row.section, {}).get(row.name)
-        if stat is None:
+        stats = [summary.get(prefix + row.section, {}).get(row.name) for prefix in learners]
+        if stats[0] is None:
             continue
-        spread = f" [{_fmt(stat['min'])}–{_fmt(stat['max'])}]" if stat["seeds"] > 1 else ""
-        shown = f"{_fmt(stat['median'])}{spread}"
-        if row.judge == "worst" and stat["seeds"] > 1:
-            shown = f"worst {_fmt(row.value(stat))} (median {_fmt(stat['median'])}{spread})"
         goal_text = "—" if row.goal is None else ROW_MET[row.cmp or ""] + _fmt(row.goal)
-        lines.append(f"| {row.label} | {row.paper} | {goal_text} | {shown} | {row.met(stat)} |")
+        cells = []
+        for stat in stats + [None] * (2 - len(stats)):
+            if stat is None:
+                cells += ["—", "—"]
+                continue
+            spread = f" [{_fmt(stat['min'])}–{_fmt(stat['max'])}]" if stat["seeds"] > 1 else ""
+            shown = f"{_fmt(stat['median'])}{spread}"
+            if row.judge == "worst" and stat["seeds"] > 1:
+                shown = f"worst {_fmt(row.value(stat))} (median {_fmt(stat['median'])}{spread})"
+            cells += [shown, row.met(stat)]
+        lines.append(f"| {row.label} | {row.paper} | {goal_text} | {' | '.join(cells)} |")
     if memory_section:
         lines += ["", memory_section]
     lines += ["", "## Figures", ""]
@@ -320,14 +349,19 @@ def markdown(summary: dict, meta: dict, memory_section: str = "") -> str:
     return "\n".join(lines)
 
 
-def figures(runs: list[Run], data: Mapping[str, RunData], out: Path) -> list[str]:
-    """The paper's figures, from the first seed's runs."""
+def figures(runs: list[Run], data: Mapping[str, RunData], out: Path, learner: str = "paper") -> list[str]:
+    """The paper's figures, from the first seed's runs of one learner (the paper's under their
+    plain names, another's with ``_<learner>`` in the file name and its name in the titles)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     by = {r.name: r for r in runs}
+    by.update({name: by[run_name(name, learner)] for name in ("fixation", "saccades", "coordination")})
+    data = {**data, **{name: data[run_name(name, learner)] for name in ("fixation", "saccades", "coordination")}}
+    tag = "" if learner == "paper" else f"_{learner}"
+    who = "" if learner == "paper" else f" ({learner} learner)"
     names = []
 
     fx = data["fixation"]
@@ -344,9 +378,9 @@ def figures(runs: list[Run], data: Mapping[str, RunData], out: Path) -> list[str
     ax2.set_ylabel("grey: right vergence's network share\n|u_nn| / (|u_fb| + |u_nn|), smoothed")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("visual error, mean ex²+ey² (px²)")
-    ax.set_title("Fig 4: fixation, linear left eye vs adaptive right eye")
+    ax.set_title(f"Fig 4: fixation, linear left eye vs adaptive right eye{who}")
     ax.legend(loc="upper right", fontsize=7)
-    names.append(_save(fig, out / "fig4_fixation.png"))
+    names.append(_save(fig, out / f"fig4_fixation{tag}.png"))
 
     sc, run = data["saccades"], by["saccades"]
     probe_s = run.probe_from_s or 0.0
@@ -365,9 +399,9 @@ def figures(runs: list[Run], data: Mapping[str, RunData], out: Path) -> list[str
     ax.axhline(2.5, color="grey", lw=0.6, label="fovea edge (2.5°)")
     ax.set_xlabel("time after the object appears (ms)")
     ax.set_ylabel("true angular error (deg)")
-    ax.set_title("Fig 5: acquisition of peripheral objects, after learning (probe phase, learning off)")
+    ax.set_title(f"Fig 5: acquisition of peripheral objects, after learning (probe, learning off){who}")
     ax.legend(fontsize=7)
-    names.append(_save(fig, out / "fig5_saccades.png"))
+    names.append(_save(fig, out / f"fig5_saccades{tag}.png"))
 
     every = acquisitions(sc)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7.5, 5), sharex=True)
@@ -387,8 +421,8 @@ def figures(runs: list[Run], data: Mapping[str, RunData], out: Path) -> list[str
         if first_probe is not None and probe_s > 0:
             a.axvspan(first_probe - 0.5, len(every) - 0.5, color="0.92")
     a2.legend(fontsize=7)
-    a1.set_title("Fig 5: learning curve per flash (grey: probe phase, learning off)")
-    names.append(_save(fig, out / "fig5_learning_curve.png"))
+    a1.set_title(f"Fig 5: learning curve per flash (grey: probe phase, learning off){who}")
+    names.append(_save(fig, out / f"fig5_learning_curve{tag}.png"))
 
     co = data["coordination"]
     release = by["coordination"].joints["pan"].release_s or 0.0
@@ -399,7 +433,7 @@ def figures(runs: list[Run], data: Mapping[str, RunData], out: Path) -> list[str
     a1.plot(co.t, lowpass(verg), lw=0.8, label="mean vergence")
     a1.set_ylabel("velocity, 2-frame\naveraged (deg/s)")
     a1.legend(loc="upper right", fontsize=7)
-    a1.set_title("Fig 6: pan released at the black line")
+    a1.set_title(f"Fig 6: pan released at the black line{who}")
     a2.semilogy(co.t, np.degrees(period2_amplitude(co.q["pan"])) + 1e-4, lw=0.8, label="pan")
     a2.semilogy(co.t, np.degrees(period2_amplitude(co.q["pan"] + verg)) + 1e-4, lw=0.8, label="gaze (pan + mean vergence)")
     a2.axhline(VIBRATION_DEG, color="grey", lw=0.6, label="0.1°")
@@ -412,7 +446,7 @@ def figures(runs: list[Run], data: Mapping[str, RunData], out: Path) -> list[str
     a3.legend(loc="upper right", fontsize=7)
     for a in (a1, a2, a3):
         a.axvline(release, color="k", lw=0.8)
-    names.append(_save(fig, out / "fig6_coordination.png"))
+    names.append(_save(fig, out / f"fig6_coordination{tag}.png"))
     return names
 
 
@@ -424,8 +458,13 @@ def table_figure(summary: dict, out: Path) -> str:
     ours = [summary["table"][c]["median"] for c in cells]
     fig, ax = plt.subplots(figsize=(6.5, 3.4))
     x = np.arange(4)
-    ax.bar(x - 0.2, paper, 0.4, label="paper (std)")
-    ax.bar(x + 0.2, ours, 0.4, label=f"escher (RMS about the centre, median of {summary['table']['panon_neural']['seeds']} seeds)")
+    n = summary["table"]["panon_neural"]["seeds"]
+    radial = summary.get("radial.table")
+    width = 0.27 if radial else 0.4
+    ax.bar(x - width, paper, width, label="paper (std)")
+    ax.bar(x, ours, width, label=f"escher, paper's learner (RMS about the centre, median of {n} seeds)")
+    if radial:
+        ax.bar(x + width, [radial[c]["median"] for c in cells], width, label="escher, radial learner")
     ax.set_xticks(x, ["pan off\nlinear", "pan off\nneural", "pan on\nlinear", "pan on\nneural\n(freezing protocol)"])
     ax.set_ylabel("visual error (px)")
     ax.set_title("Fig 7: tracking a pendulum")

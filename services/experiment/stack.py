@@ -59,8 +59,9 @@ def _fel_command(run: Run, joint: str, checkpoint: Path, fps: float, head_flag: 
     if spec.fixed_from_s is not None:
         changes.append(f"fixed@{int(math.ceil(spec.fixed_from_s * fps))}")
     schedule = f" --schedule {','.join(changes)}" if changes else ""
+    learner = f" --learner {run.learner}" if run.learner != "paper" else ""  # paper: the default
     return (f"escher run fel --joint {joint} --mode {mode} --control {spec.control}"
-            f" --seed {joint_seed(run.scenario.seed, joint)} --checkpoint {checkpoint}{schedule}")
+            f" --seed {joint_seed(run.scenario.seed, joint)} --checkpoint {checkpoint}{schedule}{learner}")
 
 
 def service_name(joint: str) -> str:

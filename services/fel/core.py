@@ -114,10 +114,16 @@ class FelParams(BaseModel):
     radial_first_rate: float = Field(
         2.0, gt=0, le=20, description="radial: the same for a region of the image not yet credited (it "
                                       "settles to radial_rate over about 20 credits)")
-    radial_predict: bool = Field(
-        True, description="radial: lead a moving target by its motion, estimated from the joint's own "
-                           "signals (encoder plus learned displacement) over the last frames")
-    predict_window: int = Field(3, ge=2, le=30, description="radial: frame-to-frame motions the estimate uses")
+    radial_predict: bool | None = Field(
+        None, description="radial: lead a moving target by its motion, estimated from the joint's own "
+                          "signals (encoder plus learned displacement) over the last frames; default on, "
+                          "except for pan, whose own estimate would count the eyes' share as the target's")
+    null_damping: float | None = Field(
+        None, ge=0, le=0.25,
+        description="radial: share of the joint's own period-2 motion (its encoder's second difference) "
+                    "taken out of each command; default 0.25 for pan, whose vibration against the eyes "
+                    "no image error shows, 0 for the others")
+    predict_window: int = Field(4, ge=2, le=30, description="radial: frame-to-frame motions the estimate fits")
     completion_tol_deg: float = Field(
         0.25, gt=0, le=10, description="radial: credit a command only once the joint is this close to it")
     seed: int = 0
@@ -126,6 +132,15 @@ class FelParams(BaseModel):
         """Weight change per pixel of steady error (see :data:`MAX_LEARNING_STEP`)."""
         gain = self.gain if self.control == "position" else self.velocity_position_gain
         return self.learning_rate * gain / (OUT_SCALE[self.control] * (1.0 - self.momentum))
+
+    @model_validator(mode="after")
+    def _joint_defaults(self) -> "FelParams":
+        # Resolved here, so a dump (a checkpoint's settings) holds the values in force.
+        if self.radial_predict is None:
+            object.__setattr__(self, "radial_predict", self.joint != "pan")
+        if self.null_damping is None:
+            object.__setattr__(self, "null_damping", 0.25 if self.joint == "pan" and self.learner == "radial" else 0.0)
+        return self
 
     @model_validator(mode="after")
     def _radial_is_position_only(self) -> "FelParams":
@@ -179,31 +194,37 @@ class TargetMotion:
 
     Each seen frame gives where the target is for this joint: its encoder angle when the
     image was taken plus the displacement the controller would command for the image
-    error (reflex plus learned model, no lens). The estimate is the median of the last
-    ``window`` frame-to-frame changes, so a single jump (a flash, a discontinuity) does not
-    read as motion; a frame missing or unseen starts the estimate afresh, and it gives 0
-    until three consecutive frames agree in sign."""
+    error (reflex plus learned model, no lens). A least-squares parabola through the last
+    ``window + 1`` positions says where it will be ``horizon`` frames on; the estimate is
+    that displacement per frame. A fit that does not explain the positions (a jump, a
+    flash, a still target's noise: residuals above a tenth of their range) gives 0, and
+    so does a frame missing or unseen, until ``window + 1`` consecutive frames are known."""
 
-    def __init__(self, window: int = 3) -> None:
+    def __init__(self, window: int = 4, horizon: float = 2.0) -> None:
         self._where: deque[float] = deque(maxlen=window + 1)
         self._frame: int | None = None
+        self.horizon = float(horizon)
 
     def reset(self) -> None:
         self._where.clear()
         self._frame = None
 
     def add(self, frame: int, where: float) -> float:
-        """Record frame ``frame``'s target position; the motion per frame (joint units)."""
+        """Record frame ``frame``'s target position; the motion per frame ahead (joint units)."""
         if self._frame is None or frame != self._frame + 1:
             self._where.clear()
         self._frame = frame
         self._where.append(where)
-        if len(self._where) < 3:
+        if len(self._where) < (self._where.maxlen or 0):
             return 0.0
-        steps = np.diff(np.asarray(self._where))
-        if not (np.all(steps > 0) or np.all(steps < 0)):
+        y = np.asarray(self._where)
+        x = np.arange(1 - y.size, 1, dtype=float)  # the newest frame at 0
+        coef = np.polyfit(x, y, 2 if y.size > 3 else 1)
+        spread = float(np.ptp(y))
+        residual = float(np.sqrt(np.mean((np.polyval(coef, x) - y) ** 2)))
+        if spread == 0.0 or residual > 0.1 * spread:
             return 0.0
-        return float(np.median(steps))
+        return float(np.polyval(coef, self.horizon) - np.polyval(coef, 0.0)) / self.horizon
 
 
 @dataclass
@@ -226,7 +247,8 @@ class FelController:
         self.net: Network | RadialLearner
         if params.learner == "radial":
             self.net = RadialLearner(params.sign, params.radial_rate, lead=float(params.delay_frames),
-                                     lead_unit=params.gain, first_rate=params.radial_first_rate)
+                                     lead_unit=params.gain, first_rate=params.radial_first_rate,
+                                     floor=params.gain)
         else:
             self.net = Network(in_scale, out_scale, params.hidden, rng)
         self.out_scale = out_scale
@@ -234,7 +256,8 @@ class FelController:
         self._history: deque[tuple[int, tuple | None, float]] = deque(maxlen=32)
         self._sent: deque[float] = deque([0.0, 0.0], maxlen=2)  # efference copy, newest first
         self._playback: _Playback | None = None
-        self.motion = TargetMotion(params.predict_window)
+        self.motion = TargetMotion(params.predict_window, max(1.0, float(params.delay_frames)))
+        self._q: deque[tuple[int, float]] = deque(maxlen=3)  # (frame, encoder), newest last
         self._schedule: list[tuple[int, str]] = []
         self._unseen = 0
         self.dominance = 0.0
@@ -322,6 +345,13 @@ class FelController:
 
     def step(self, x: JointInput) -> Step:
         """Answer frame ``x.frame``; learn from it if adaptive and the target is seen."""
+        if self._q and self._q[-1][0] >= x.frame:
+            self._q.clear()  # the frames went back (a restart of the plant)
+        answer = self._step(x)
+        self._q.append((x.frame, x.q))
+        return answer
+
+    def _step(self, x: JointInput) -> Step:
         self.frames += 1
         while self._schedule and x.frame >= self._schedule[0][0]:
             self.set_mode(self._schedule.pop(0)[1])
@@ -358,6 +388,8 @@ class FelController:
         if not learn_first:
             learned = self._learn_step(x, u_fb)
         u = u_fb + u_nn
+        if self.params.null_damping and self.mode in ("adaptive", "fixed"):
+            u -= self.params.null_damping * self._second_difference(x)
         share = abs(u_nn) / (abs(u_fb) + abs(u_nn)) if (u_fb or u_nn) else 0.0
         a = self.params.dominance_smoothing
         self.dominance = (1 - a) * self.dominance + a * share
@@ -365,6 +397,14 @@ class FelController:
         if self.params.control == "position":
             return Step(x.frame, "position", x.q + u, signal, u_fb, u_nn, self.dominance, learned)
         return Step(x.frame, "velocity", u, signal, u_fb, u_nn, self.dominance, learned)
+
+    def _second_difference(self, x: JointInput) -> float:
+        """The joint's own q(k) − 2 q(k−1) + q(k−2): 4 a for a period-2 vibration of amplitude a,
+        0 for motion at a steady speed (0 until three consecutive frames are known)."""
+        if len(self._q) < 2 or self._q[-1][0] != x.frame - 1 or self._q[-2][0] != x.frame - 2:
+            return 0.0
+        q1, q2 = self._q[-1][1], self._q[-2][1]
+        return x.q - 2.0 * q1 + q2
 
     def _learn_step(self, x: JointInput, u_fb: float) -> bool:
         """Learn from frame ``x`` if adaptive; keep known-good weights, fall back if diverged."""

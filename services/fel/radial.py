@@ -11,11 +11,24 @@ how it learns from the reflex, not for knowing the lens:
   as a sum of Gaussian bumps ``w · φ(r)`` over ``r``, spaced more densely near the centre.
   So the output is exactly zero at zero error (no drift at rest, and no motion in a
   redundant joint's null space driven by an offset).
+- A lead ``h · m``: ``m`` is the target's motion per frame in the joint's own units (the
+  controller estimates it, :class:`escher.services.fel.core.TargetMotion`), ``h`` how many
+  frames ahead to aim. It starts at the loop delay the controller knows and is learned
+  with the gain.
 - Learning is normalised least mean squares on the reflex's output: crediting ``u_fb``
-  to the frame it judges moves the output for that frame's input by ``rate · u_fb``.
+  to the frame it judges moves the output for that frame's input by ``rate · u_fb``,
+  shared between gain and lead by how much each input made the output.
   The code is local, so a flash in the periphery moves only the periphery's gain: large
   errors, rare as they are, are not drowned by the many small ones of fixation (with the
   paper's global network they are, and its first step under-reaches by half).
+- Each bump's rate starts at ``first_rate`` and settles towards ``rate`` as the bump is
+  credited: the periphery, reached by flashes alone, learns in a few flashes; the fovea,
+  credited every frame in pursuit, learns slowly enough not to ring with the loop it is
+  part of (at a rate of 5 throughout, pursuit on the toy eye oscillated at 40-90 px).
+- The learned gain never goes below minus the reflex's (``floor``): a joint may come to
+  ignore an error, never to turn away from it. Two joints that see one error (pan and
+  the eyes) otherwise drift apart in their gains, one negative, the other too large, their
+  sum right, until they vibrate against each other.
 - ``eps_px`` softens the normalisation for tiny errors, where ``u_fb`` is mostly
   centroid noise.
 
@@ -44,8 +57,11 @@ class RadialLearner:
 
     def __init__(self, sign: float = -1.0, rate: float = 0.3, eps_px: float = 8.0,
                  centres: tuple[float, ...] = CENTRES, lead: float = 0.0, lead_unit: float = 1e-3,
-                 first_rate: float = 2.0, settle_visits: float = 20.0) -> None:
+                 first_rate: float = 2.0, settle_visits: float = 20.0, floor: float = np.inf) -> None:
         self.sign = float(sign)
+        # The learned gain never goes below -floor (rad per px): with floor the reflex's gain,
+        # the joint may come to ignore an error but never to turn away from it.
+        self.floor = float(floor)
         self.rate = float(rate)
         self.first_rate = float(first_rate)
         self.settle_visits = float(settle_visits)
@@ -92,7 +108,7 @@ class RadialLearner:
         step = error * grad / scale
         phi = np.abs(grad[:n])
         total = phi.sum()
-        self.w = self.w + self.rates() * step[:n]
+        self.w = np.maximum(self.w + self.rates() * step[:n], -self.floor)
         self.h = self.h + self.rate * step[n:] / self.lead_unit
         if total > 0:
             self.visits = self.visits + phi / total

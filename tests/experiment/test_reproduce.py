@@ -42,6 +42,26 @@ def test_each_controller_has_its_own_seed_and_the_probe_turns_learning_off(tmp_p
     assert "--predict acceleration" in oracle["services"]["ctl-pan"]["command"]
 
 
+def test_every_learned_run_is_made_with_both_learners_and_resumes_its_own(tmp_path):
+    from escher.services.experiment.plan import LEARNED
+
+    runs = {r.name: r for r in plan(2, quick=True)}
+    for name in LEARNED:
+        paper, radial = runs[name], runs[f"radial_{name}"]
+        assert (paper.learner, radial.learner) == ("paper", "radial")
+        assert paper.model_dump(exclude={"name", "learner", "resume_from"}) == \
+            radial.model_dump(exclude={"name", "learner", "resume_from"}), name
+        assert radial.resume_from == (f"radial_{paper.resume_from}" if paper.resume_from else None)
+        for learner, run in (("paper", paper), ("radial", radial)):
+            stack = compose(run, tmp_path, 7447, "h", tmp_path / "ck")
+            fel = [body["command"] for svc, body in stack["services"].items()
+                   if svc.startswith("ctl-") and "run fel" in body["command"]]
+            # The paper's runs keep the commands they always had (the default learner).
+            assert fel and all(("--learner radial" in c) == (learner == "radial") for c in fel), fel
+    assert not any(r.name.startswith("radial_") for r in runs.values()
+                   if r.experiment in ("oracle", "velocity") or r.name.endswith("_linear"))
+
+
 def test_stack_has_one_process_per_service(tmp_path):
     run = plan(0, quick=True)[2]  # coordination: pan released later
     stack = compose(run, tmp_path, 7447, "h", tmp_path / "ck")
@@ -67,8 +87,14 @@ def test_reproduce_quick_end_to_end(tmp_path):
     for section in ("fixation", "saccades", "coordination", "table", "jacobian", "oracle", "velocity"):
         assert section in summary
     for name in ("fig4_fixation.png", "fig5_saccades.png", "fig5_learning_curve.png", "fig6_coordination.png",
-                 "fig7_table.png"):
+                 "fig7_table.png", "fig4_fixation_radial.png", "fig5_learning_curve_radial.png",
+                 "fig6_coordination_radial.png"):
         assert (out / name).stat().st_size > 5000
+    # Both learners side by side: every learned section is there for the radial learner too.
+    for section in ("fixation", "saccades", "coordination", "table", "jacobian", "oracle"):
+        assert f"radial.{section}" in summary
+    assert "radial.velocity" not in summary  # velocity control is the paper learner's only
+    assert summary["radial.table"]["panoff_linear"] == summary["table"]["panoff_linear"]  # one reflex run
     report = (out / "report.md").read_text()
     assert "| Fig 7: neural / linear, pan not controlled | 0.28 |" in report
     assert "Quick run: indicative only" in report and "met (quick: indicative)" in report

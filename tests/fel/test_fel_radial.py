@@ -108,25 +108,30 @@ def test_the_lead_tracks_a_moving_target_better_than_the_paper_network(seed):
     assert 1.0 <= ctl.net.h[0] <= 3.0, ctl.net.h
 
 
-def test_a_jump_or_a_gap_is_not_read_as_motion():
-    m = TargetMotion(window=4)
-    assert [m.add(k, 0.01 * k) for k in range(4)][2:] == pytest.approx([0.01, 0.01])
-    # A jump within steady motion: the median of the steps is the motion, not the jump.
-    assert m.add(4, 0.5) == pytest.approx(0.01)
-    # Still, with noise of either sign: no motion.
+def test_the_motion_estimate_leads_steady_and_accelerating_motion_and_refuses_jumps_and_noise():
+    m = TargetMotion(window=4, horizon=2.0)
+    assert [m.add(k, 0.01 * k) for k in range(5)] == pytest.approx([0, 0, 0, 0, 0.01])
+    # Accelerating: where the parabola says the target will be two frames on, per frame.
+    m.reset()
+    assert [m.add(k, 1e-3 * k * k) for k in range(5)][-1] == pytest.approx((36e-3 - 16e-3) / 2)
+    # A jump within steady motion is no motion (the fit does not explain it) ...
+    m.reset()
+    assert [m.add(k, 0.01 * k + 0.5 * (k == 4)) for k in range(5)][-1] == 0.0
+    # ... nor is a still target's noise, of either sign.
     m.reset()
     assert [m.add(k, v) for k, v in enumerate((0.0, 1e-4, -1e-4, 2e-4, 0.0))] == [0.0] * 5
-    # A missing frame starts afresh: three frames are needed again.
+    # A missing frame starts afresh: five consecutive frames are needed again.
     m.reset()
-    m.add(0, 0.0), m.add(1, 0.01)
-    assert m.add(3, 0.03) == 0.0 and m.add(4, 0.04) == 0.0 and m.add(5, 0.05) == pytest.approx(0.01)
+    for k in (0, 1, 2, 3):
+        m.add(k, 0.01 * k)
+    assert [m.add(k, 0.01 * k) for k in (5, 6, 7, 8)] == [0.0] * 4 and m.add(9, 0.09) == pytest.approx(0.01)
 
 
 def test_an_unseen_target_resets_the_motion_estimate():
     ctl = FelController(FelParams(joint="vergence_right", learner="radial"))
-    for k in range(3):
+    for k in range(5):
         ctl.step(JointInput(frame=k, t=k / 30, seen=True, error=(-10.0 * (k + 1), 0.0), q=0.0))
-    ctl.step(JointInput(frame=3, t=0.1, seen=False, q=0.0))
-    step = ctl.step(JointInput(frame=4, t=4 / 30, seen=True, error=(-40.0, 0.0), q=0.0))
+    ctl.step(JointInput(frame=5, t=5 / 30, seen=False, q=0.0))
+    step = ctl.step(JointInput(frame=6, t=6 / 30, seen=True, error=(-40.0, 0.0), q=0.0))
     still, _ = ctl.net.forward(-40.0, 40.0)  # no motion term: the estimate starts afresh
     assert step.u_nn == pytest.approx(still) and still != 0.0
