@@ -135,3 +135,53 @@ def test_an_unseen_target_resets_the_motion_estimate():
     step = ctl.step(JointInput(frame=6, t=6 / 30, seen=True, error=(-40.0, 0.0), q=0.0))
     still, _ = ctl.net.forward(-40.0, 40.0)  # no motion term: the estimate starts afresh
     assert step.u_nn == pytest.approx(still) and still != 0.0
+
+
+def _period2(q: np.ndarray) -> float:
+    """Amplitude of the alternation between even and odd frames (half the second difference)."""
+    return float(np.abs(np.diff(q, 2)).mean() / 4)
+
+
+@pytest.mark.parametrize("damping, decays", [(None, True), (0.0, False)])
+def test_pan_damps_a_vibration_against_the_eye_that_no_image_error_shows(damping, decays):
+    # A still target straight ahead, pan and the eye both radial and fixating it. A knock
+    # sets pan and the eye alternating against each other for two frames: the gaze stays
+    # put, so nothing in the image says so, and a position command answering frame k lands
+    # on frame k + 2: each joint's even and odd frames then hold their own positions.
+    head = tp.PanEye()
+    extra = {} if damping is None else {"null_damping": damping}
+    pan = FelController(FelParams(joint="pan", learner="radial", seed=1, **extra))
+    eye = FelController(FelParams(joint="vergence_right", learner="radial", seed=2))
+    kick = math.radians(1.0)
+    pans, gazes = [], []
+    for k in range(300):
+        if k in (100, 101):
+            sign = 1.0 if k == 100 else -1.0
+            head.pan.q += sign * kick
+            head.eye.q -= sign * kick
+        head.step(pan, eye, k, 0.0)
+        pans.append(head.pan.q)
+        gazes.append(head.pan.q + head.eye.q)
+    after = np.array(pans[150:300])
+    if decays:  # the default: pan takes its own period-2 motion out of its commands
+        assert _period2(after) < 0.05 * kick, _period2(after) / kick
+        assert _period2(np.array(gazes[150:300])) < 0.05 * kick
+    else:  # without it, nothing ever damps the alternation
+        assert _period2(after) > 0.5 * kick, _period2(after) / kick
+
+
+def test_the_learned_gain_may_cancel_the_reflex_but_never_reverse_it():
+    ctl = FelController(FelParams(joint="vergence_right", learner="radial"))
+    for _ in range(200):  # the reflex says "less" every time
+        _, cache = ctl.net.forward(-100.0, 100.0)
+        ctl.net.learn(cache, -1e-2)
+    assert ctl.net.w.min() >= -ctl.params.gain - 1e-15
+    assert ctl.net.gain(100.0) == pytest.approx(-ctl.params.gain)
+
+
+def test_joint_defaults_pan_has_no_lead_and_damps_its_vibration():
+    pan, eye = FelParams(joint="pan", learner="radial"), FelParams(joint="vergence_left", learner="radial")
+    assert (pan.radial_predict, pan.null_damping) == (False, 0.25)
+    assert (eye.radial_predict, eye.null_damping) == (True, 0.0)
+    assert FelParams(joint="pan").null_damping == 0.0  # the paper's scheme is left as it was
+    assert FelParams(joint="pan", learner="radial", radial_predict=True).radial_predict is True

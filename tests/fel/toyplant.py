@@ -143,3 +143,28 @@ def smooth(seed: int, amplitude_deg: float = 20.0) -> Callable[[float], float]:
 
     return target
 
+
+
+@dataclass
+class PanEye:
+    """Pan carrying one eye: the gaze is the sum of both joints' angles, so pan and the eye
+    moving against each other change nothing in the image (the null space). Each joint is a
+    :class:`ToyEye` for its servo (delay, speed limit); only their sum is seen."""
+
+    pan: ToyEye = field(default_factory=lambda: ToyEye(max_speed=math.radians(200.0), limit=math.radians(90.0)))
+    eye: ToyEye = field(default_factory=ToyEye)
+
+    def pixel_error(self, target: float) -> float:
+        d = target - self.pan.q - self.eye.q
+        return -math.copysign(float(self.eye.lens.radius(abs(d))), d)
+
+    def step(self, pan: FelController, eye: FelController, frame: int, target: float) -> float:
+        """One frame: both controllers see the same image error and their own encoder, nothing
+        of each other; returns the error (px)."""
+        e = self.pixel_error(target)
+        for joint, ctl in ((self.pan, pan), (self.eye, eye)):
+            step = ctl.step(JointInput(frame=frame, t=joint.t, seen=True, error=(e, 0.0), q=joint.q, qdot=joint.qdot))
+            joint.submit(step.kind, step.value)
+        self.pan.advance()
+        self.eye.advance()
+        return e
