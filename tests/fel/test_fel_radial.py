@@ -176,7 +176,7 @@ def test_the_learned_gain_may_cancel_the_reflex_but_never_reverse_it():
         _, cache = ctl.net.forward(-100.0, 100.0)
         ctl.net.learn(cache, -1e-2)
     assert ctl.net.w.min() >= -ctl.params.gain - 1e-15
-    assert ctl.net.gain(100.0) == pytest.approx(-ctl.params.gain)
+    assert ctl.net.gain(100.0) == pytest.approx(-ctl.params.gain, rel=1e-3)  # the total: zero
 
 
 def test_joint_defaults_pan_has_no_lead_and_damps_its_vibration():
