@@ -316,7 +316,9 @@ def markdown(summary: dict, meta: dict, memory_section: str = "") -> str:
         "the radial learner (`--learner radial`: a population code of the image error, completion-gated "
         "credit and a lead learned from the reflex; see docs/ARCHITECTURE.md, \"Controllers\"). Both learn "
         "from the reflex alone; the reflex-only cells, the oracles and velocity control are the same runs "
-        "for both (velocity control: the paper's learner only).", "",
+        "for both (velocity control: the paper's learner only). The pendulum has no random element and the "
+        "radial learner starts from zeros, so its pendulum rows (Fig 6, Fig 7, learned/oracle on the "
+        "pendulum) are one run repeated over the seeds; the paper's network starts from seeded weights.", "",
         f"| figure | paper | goal | escher, paper's learner | {verdict} | escher, radial learner | {verdict} |",
         "|---|---|---|---|---|---|---|",
     ]
