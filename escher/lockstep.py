@@ -28,6 +28,14 @@ comes. A joint is *lost* (the plant paces itself at realtime, see
 :mod:`escher.services.plant.service`) when its last participant goes, if the joint had
 been answered at all (a token that never answered steered nothing); it is found again
 when a token for it comes back, or when the joint is answered again.
+
+The memory takes part like a joint: its token is ``lockstep/memory/<service>``
+(:data:`MEMORY`), and it answers every frame (a :class:`MemoryAnswer`, after the
+prototypes that frame made it send, if any). A frame whose answer may carry prototypes
+is announced by the answer before it (``closes_next``): the plant then waits for that
+frame's answer before it captures the next one (:meth:`Barrier.wait_early`), instead of
+at the usual depth, so every prototype reaches the controllers before the frame after
+the one that made it, whatever the machine's speed.
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ from escher.schemas.messages import JOINTS
 PARTICIPANTS = "lockstep/*/*"
 ALIVE = "alive/*"
 ROUTER = "router"
+MEMORY = "memory"  # the memory answers frames as if it were a joint
 
 
 def participant_key(joint: str, service: str) -> str:
@@ -48,7 +57,8 @@ def participant_key(joint: str, service: str) -> str:
 
 
 def declare_participant(node: Node, joint: str) -> None:
-    """Tell the plant that this node answers every frame with a command for ``joint``."""
+    """Tell the plant that this node answers every frame with a command for ``joint``
+    (or, ``joint`` :data:`MEMORY`, with the memory's answer)."""
     node.declare_token(participant_key(joint, node.service))
 
 
@@ -67,8 +77,9 @@ class Barrier:
     router_up: bool = False
     router_outages: int = 0
     lost: set[str] = field(default_factory=set)  # joints whose every participant went away
-    joint_names: frozenset[str] = frozenset(JOINTS)  # the only joints a token may name
+    joint_names: frozenset[str] = frozenset((*JOINTS, MEMORY))  # the only joints a token may name
     refused_tokens: int = 0  # tokens that name no joint of the head, or a wildcard
+    early: dict[int, set[str]] = field(default_factory=dict)  # frame -> who must answer it before the next capture
     _controlled: set[str] = field(default_factory=set)  # joints answered at least once
     _lost_at: dict[str, int] = field(default_factory=dict)  # lost joint -> next frame then
     _next: int = 0  # the next frame to be opened
@@ -128,11 +139,15 @@ class Barrier:
             self._steady = (self.alive - {ROUTER, self.node.service},
                             {j: set(s) for j, s in self.participants.items()})
 
-    def answer(self, joint: str, frame: int) -> bool:
-        """Record a command; True if it answers an open frame."""
+    def answer(self, joint: str, frame: int, early_next: bool = False) -> bool:
+        """Record a command; True if it answers an open frame. ``early_next``: this
+        participant's answer to the next frame must be in before the frame after it is
+        captured (see :meth:`wait_early`)."""
         if frame not in self.answered:
             return False
         self.answered[frame].add(joint)
+        if early_next:
+            self.early.setdefault(frame + 1, set()).add(joint)
         self._controlled.add(joint)
         if joint in self.lost and frame >= self._lost_at[joint]:
             # Answered a frame opened after its last participant went: a controller is back.
@@ -158,6 +173,22 @@ class Barrier:
             if missing and not self.node.stopping:
                 self.misses += 1
                 self.node.log.warning("frame %d: no command from %s within %.2f s", f, missing, timeout)
+        return done
+
+    def wait_early(self, frame: int, timeout: float) -> bool:
+        """Before the capture after ``frame``: if a participant announced that its answer to
+        ``frame`` steers what follows at once, spin until it is in (or ``timeout``: a miss)."""
+        who = self.early.pop(frame, set())
+        for f in [f for f in self.early if f < frame]:
+            del self.early[f]
+        if frame not in self.answered:
+            return True
+        who &= self.required(frame)
+        done = self.node.spin(lambda: who <= self.answered.get(frame, who), timeout=timeout)
+        if not done and not self.node.stopping:
+            self.misses += 1
+            self.node.log.warning("frame %d: no early answer from %s within %.2f s", frame,
+                                  sorted(who - self.answered.get(frame, set())), timeout)
         return done
 
     def hold_while_router_away(self, rejoin_timeout: float) -> bool:

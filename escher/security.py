@@ -29,7 +29,8 @@ or freezes the head is each owner's alone: only ``plant`` puts on the plant's ke
 (cameras, joints, truth) and the clock, only ``vision`` on ``vision/**``, only ``memory``
 on ``memory/**`` (its prototypes are played by the controllers), only joint *j*'s
 controllers (``fel-j``, ``oracle-j``) on ``joint/j/**``; each service alone declares its
-``alive/<service>`` token, its lockstep token ``lockstep/<its joint>/<service>`` and its
+``alive/<service>`` token, its lockstep token ``lockstep/<its joint>/<service>`` (the memory's
+``lockstep/memory/memory``) and its
 ``<service>/config`` and ``<service>/progress`` queryables (and replies on them); only
 ``operator`` queries a ``config/set`` key (changes of mode and parameters). An allow rule covers a key
 expression only if it includes it, so a put, token or reply on a wildcard (``escher/**``)
@@ -82,7 +83,8 @@ def tokens(identity: str) -> list[str]:
         return []
     return [f"escher/*/{keys.alive(identity)}",
             *[f"escher/*/lockstep/{joint}/{identity}" for joint, ids in CONTROLLERS.items()
-              if identity in ids]]
+              if identity in ids],
+            *([f"escher/*/lockstep/memory/{identity}"] if identity == "memory" else [])]
 
 
 def acl(identities: tuple[str, ...] = IDENTITIES) -> dict[str, object]:

@@ -18,6 +18,7 @@ from escher.schemas.messages import (
     JointCommand,
     JointReading,
     JointState,
+    MemoryAnswer,
     Prototype,
     TargetObservation,
 )
@@ -25,6 +26,6 @@ from escher.schemas.messages import (
 __all__ = [
     "BY_SCHEMA", "EYES", "JOINTS", "MESSAGES", "Category", "Clock", "ConfigReply",
     "ConfigRequest", "EyeTruth", "FelDiagnostics", "Frame", "GroundTruth", "JointCommand",
-    "JointReading", "JointState", "Message", "Prototype", "TargetObservation", "decode",
+    "JointReading", "JointState", "MemoryAnswer", "Message", "Prototype", "TargetObservation", "decode",
     "decode_any", "encode",
 ]

@@ -19,6 +19,7 @@ from escher.schemas.messages import (
     GroundTruth,
     JointCommand,
     JointState,
+    MemoryAnswer,
     Prototype,
     TargetObservation,
 )
@@ -30,6 +31,7 @@ CLOCK = "clock"
 JOINTS = "plant/joints"
 TRUTH = "plant/truth"
 CATEGORY = "memory/category"
+MEMORY_ANSWER = "memory/answer"
 
 
 def check_name(name: str, what: str = "name") -> str:
@@ -92,6 +94,7 @@ KEY_SCHEMAS: tuple[tuple[str, type[Message]], ...] = (
     ("joint/*/diagnostics", FelDiagnostics),
     (CATEGORY, Category),
     ("memory/prototype/*", Prototype),
+    (MEMORY_ANSWER, MemoryAnswer),
 )
 
 

@@ -266,6 +266,20 @@ class Prototype(Message):
         return self
 
 
+class MemoryAnswer(Message):
+    """The memory's answer to one frame, a lockstep participant's (prototypes and category
+    first, if the frame ended a gesture): what the plant waits for (escher.lockstep)."""
+
+    SCHEMA = "escher.MemoryAnswer"
+    VERSION = 1
+
+    t: float = Time
+    frame: int = FrameIndex
+    prototypes: int = Field(0, ge=0, description="prototypes sent in answer to this frame")
+    closes_next: bool = Field(False, description="the next frame may end a gesture: its answer "
+                              "may carry prototypes, so wait for it before the frame after")
+
+
 class ConfigRequest(Message):
     """Get or set a service's mode and parameters (the ``config`` queryable)."""
 
@@ -314,6 +328,7 @@ MESSAGES: tuple[type[Message], ...] = (
     FelDiagnostics,
     Category,
     Prototype,
+    MemoryAnswer,
     ConfigRequest,
     ConfigReply,
     Progress,

@@ -82,6 +82,10 @@ class Segmenter:
         self.count = 0  # gestures handed out
         self.discarded = 0  # too short, or too long to be a gesture
 
+    def closes_next(self) -> bool:
+        """Whether the next frame, if nothing is seen on it, ends a gesture."""
+        return bool(self._open) and self._blank == self.min_blank - 1
+
     def add(self, sample: FrameSample) -> Gesture | None:
         """Feed one frame (in frame order); returns a gesture when its blank period is long enough."""
         if sample.seen:

@@ -5,12 +5,22 @@ frame's parts (:class:`escher.lockstep.FrameAssembler`), feeds the core, publish
 :class:`Category` per gesture on ``memory/category`` and, when it recognises the
 gesture, one :class:`Prototype` per joint on ``memory/prototype/<joint>``.
 
-Lockstep: the memory is not a participant (the plant never waits for it); what it
-sends is stamped with the frame from which it applies, ``lead`` frames after the
-gesture's last frame, so a run is reproducible as long as the prototype reaches the
-controllers within those frames. It checks that it did: the controllers' commands for
-the stamped frame must say ``playback``; a prototype that came late is counted
-(``late`` in the config) and logged.
+Frames are handed to the core in frame order, each as soon as it is complete: both
+eyes' observations and, if either eye saw the target, every joint's command (a blank
+frame needs no command: it only counts towards the blank that ends a gesture, so a
+gesture's end is known from the observations alone).
+
+Lockstep: the memory is a participant (token ``lockstep/memory/memory``,
+:mod:`escher.lockstep`): it answers every frame with a :class:`MemoryAnswer`, after the
+category and prototypes that frame made it send. The answer before a frame that may end
+a gesture says so (``closes_next``); the memory then waits for that frame's commands too
+(the controllers have answered it), and the plant waits for its answer before it
+captures the next frame, so a prototype always reaches the controllers between their
+answer to the frame that made it and the next frame: the same seed gives the same run,
+bit for bit. What it sends is stamped with the frame from which it applies,
+``lead`` frames after the gesture's last frame. It checks that each arrived in time: the
+controllers' commands for the stamped frame must say ``playback``; one that came late
+(possible in realtime, not in lockstep) is counted (``late`` in the config) and logged.
 
 The map and the labelled patterns are saved atomically after every learned gesture and
 on shutdown, and restored on start (delete the file to start from scratch).
@@ -22,10 +32,12 @@ import argparse
 import os
 from pathlib import Path
 
-from escher.lockstep import FrameAssembler
+from escher.lockstep import MEMORY, declare_participant
 from escher.node import Node
 from escher.schemas import keys
-from escher.schemas.messages import EYES, JOINTS, Category, JointCommand, Prototype, TargetObservation
+from escher.schemas.messages import (
+    EYES, JOINTS, Category, JointCommand, MemoryAnswer, Prototype, TargetObservation,
+)
 
 from .core import MODES, MemoryCore, MemoryParams
 from .pattern import FrameSample
@@ -63,10 +75,55 @@ def state_path(args: argparse.Namespace, head: str) -> Path | None:
     return Path(os.environ.get("ESCHER_STATE_DIR", ".escher")) / "memory" / head / "memory.npz"
 
 
+class InOrder:
+    """A frame's parts (observations by eye, commands by joint), handed over in frame order,
+    each frame as soon as it is complete: both eyes, and every joint's command if an eye
+    saw the target (or the frame is ``with_commands``). A part of a frame already handed
+    over is ignored; parts of more than ``keep`` frames waiting mean the frame waited for will not complete (a part lost, a
+    memory started mid-frame): it is skipped (``skipped``); a frame far behind the one
+    waited for is a new run (the plant restarted): the order starts again from it."""
+
+    def __init__(self, joints: tuple[str, ...], keep: int = 16) -> None:
+        self.joints, self.keep = joints, keep
+        self.next: int | None = None
+        self.skipped = 0
+        self.restarts = 0
+        self.with_commands: int | None = None  # a blank frame that must wait for its commands too
+        self._parts: dict[int, dict[str, object]] = {}
+
+    def _complete(self, frame: int, parts: dict[str, object] | None) -> bool:
+        if parts is None or not all(e in parts for e in EYES):
+            return False
+        seen = any(parts[e].seen for e in EYES)  # type: ignore[attr-defined]
+        return (not seen and frame != self.with_commands) or all(j in parts for j in self.joints)
+
+    def add(self, frame: int, name: str, part: object) -> list[dict[str, object]]:
+        if self.next is not None and frame < self.next:
+            if frame >= self.next - self.keep:
+                return []  # late: that frame was handed over (or skipped)
+            self.restarts += 1
+            self._parts.clear()
+            self.next = None
+        self._parts.setdefault(frame, {})[name] = part
+        if self.next is None:
+            self.next = min(self._parts)
+        out = []
+        while True:
+            if self._complete(self.next, self._parts.get(self.next)):
+                out.append(self._parts.pop(self.next))
+                self.next += 1
+            elif len(self._parts) > self.keep:
+                self._parts.pop(self.next, None)
+                self.skipped += 1
+                self.next = min(self._parts)
+            else:
+                return out
+
+
 def frame_sample(parts: dict[str, object], joints: tuple[str, ...]) -> FrameSample:
     """One frame's parts (observations by eye, commands by joint) as the core's input."""
     eyes = [parts[e] for e in EYES]
-    commands = [parts[j] for j in joints]
+    commands = [parts[j] for j in joints if j in parts]  # a blank frame may come without
     first = eyes[0]
     flow: list[float] = []
     for o in eyes:
@@ -85,9 +142,10 @@ def run(node: Node, args: argparse.Namespace) -> int:
         core.restore(path)
         node.log.info("restored %s (%d patterns, %d classes)", path, len(core.motor), len(core.map.classes))
     joints = core.params.joints
-    assembler = FrameAssembler((*EYES, *joints), keep=16)
+    assembler = InOrder(joints)
     category = node.publisher(keys.CATEGORY, Category)
     prototype = {j: node.publisher(keys.prototype(j), Prototype) for j in joints}
+    answers = node.publisher(keys.MEMORY_ANSWER, MemoryAnswer)
     expected: dict[int, set[str]] = {}  # stamped frame -> joints whose command must say playback
     late = [0]
 
@@ -105,12 +163,19 @@ def run(node: Node, args: argparse.Namespace) -> int:
     def on_part(frame: int, name: str, part: object) -> None:
         if isinstance(part, JointCommand):
             check(part)
-        parts = assembler.add(frame, name, part)
-        if parts is None:
-            return
-        answer = core.add(frame_sample(parts, joints))
-        if answer is None:
-            return
+        for parts in assembler.add(frame, name, part):
+            sample = frame_sample(parts, joints)
+            answer = core.add(sample)
+            if answer is not None:
+                on_gesture(answer)
+            closes = core.segmenter.closes_next()
+            # The frame that may end a gesture waits for the controllers' commands too: what
+            # it sends then reaches them after their answer to it, before the next frame.
+            assembler.with_commands = sample.frame + 1 if closes else None
+            answers.put(MemoryAnswer(t=sample.t, frame=sample.frame,
+                                     prototypes=len(answer.prototypes) if answer else 0, closes_next=closes))
+
+    def on_gesture(answer) -> None:
         for proto in answer.prototypes:
             prototype[proto.joint].put(proto)
             expected.setdefault(proto.frame, set()).add(proto.joint)
@@ -122,7 +187,8 @@ def run(node: Node, args: argparse.Namespace) -> int:
             core.save(path)
 
     def get_config():
-        return core.mode, {**core.config(), "late": late[0]}
+        return core.mode, {**core.config(), "late": late[0], "frames_skipped": assembler.skipped,
+                           "frame_restarts": assembler.restarts}
 
     def set_config(mode: str | None, params: dict) -> None:
         if mode is not None:
@@ -137,6 +203,7 @@ def run(node: Node, args: argparse.Namespace) -> int:
     for joint in joints:
         node.subscribe(keys.command(joint), JointCommand, lambda m: on_part(m.frame, m.joint, m))
     node.serve_config(get_config, set_config)
+    declare_participant(node, MEMORY)
     node.ready()
     try:
         node.spin()

@@ -22,10 +22,10 @@ import cv2
 from pathlib import Path
 
 from escher.errors import ConfigError
-from escher.lockstep import Barrier
+from escher.lockstep import MEMORY, Barrier
 from escher.node import Node
 from escher.schemas import keys
-from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState
+from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState, MemoryAnswer
 
 from .core import Capture, PlantCore, PlantSettings
 from .driver import SimDriver
@@ -181,6 +181,11 @@ def _run_clock(node: Node, args: argparse.Namespace, core: PlantCore, pubs: _Pub
         else:
             core.submit(cmd, now=core.driver.time)
 
+    def on_memory(answer: MemoryAnswer) -> None:
+        # Lockstep: the memory answers every frame, like a controller (escher.lockstep).
+        if core.settings.clock == "lockstep" and not barrier.answer(MEMORY, answer.frame, answer.closes_next):
+            raise ValueError(f"stale memory answer for frame {answer.frame} (next frame {core.frame})")
+
     def get_config():
         return core.settings.clock, {
             "frame": core.frame, "fps": core.settings.frame_rate_hz, "delay_s": core.settings.delay_s,
@@ -194,6 +199,7 @@ def _run_clock(node: Node, args: argparse.Namespace, core: PlantCore, pubs: _Pub
         raise ValueError("the plant's settings are fixed at start (its flags); nothing is settable at run time")
 
     node.subscribe("joint/*/command", JointCommand, on_command)
+    node.subscribe(keys.MEMORY_ANSWER, MemoryAnswer, on_memory)
     node.serve_config(get_config, set_config)
     node.ready()
     if args.participants and not node.spin(lambda: len(barrier.joints) >= args.participants,
@@ -219,6 +225,7 @@ def _lockstep(node: Node, core: PlantCore, pubs: _Publishers, barrier: Barrier, 
     while not node.stopping and (last is None or core.frame < last):
         k = core.frame
         barrier.wait(core.needed_before(k), core.settings.answer_timeout_s)
+        barrier.wait_early(k - 1, core.settings.answer_timeout_s)  # the memory, after a gesture
         # No router, nobody hears the frames: hold the clock until it and the services are back.
         barrier.hold_while_router_away(rejoin_timeout)
         if node.stopping:

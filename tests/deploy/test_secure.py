@@ -192,6 +192,9 @@ def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() 
     assert allowed("fel-tilt", "liveliness_token") == {"escher/*/alive/fel-tilt",
                                                        "escher/*/lockstep/tilt/fel-tilt",
                                                        "escher/*/joint/tilt/**/@adv/**"}
+    # The memory is a lockstep participant too (escher.lockstep.MEMORY): its token is its own.
+    assert allowed("memory", "liveliness_token") == {"escher/*/alive/memory", "escher/*/lockstep/memory/memory",
+                                                     "escher/*/memory/**/@adv/**"}
     # Replies: its config, and the history its publishers keep of its own keys.
     assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set", "escher/*/plant/progress",
                                          "escher/*/plant/**", "escher/*/clock",
@@ -582,7 +585,7 @@ def test_only_each_service_declares_its_tokens(material: security.Material,
     or on a wildcard, never appear; a controller's own do."""
     endpoint, head = secure_stack["endpoint"], secure_stack["head"]
     forged = ["alive/plant", "alive/vision", "alive/fel-pan", "alive/*", "lockstep/pan/fel-pan",
-              "lockstep/pan/view", "lockstep/neck/view", "lockstep/*/*", "**"]
+              "lockstep/pan/view", "lockstep/neck/view", "lockstep/memory/memory", "lockstep/*/*", "**"]
     watcher = _session(material, "operator", endpoint)
     try:
         before = set(watcher.alive(f"escher/{head}/**", timeout=5))

@@ -69,3 +69,29 @@ def test_pacing_ends_when_the_lost_joint_is_answered_again():
     # A controller answers frame 2 (its token has not reached the plant, or was refused).
     assert barrier.answer("pan", 2)
     assert barrier.lost == set(), "the joint is answered again: no more pacing"
+
+
+def test_the_memory_is_waited_for_like_a_joint_and_early_after_it_announces_a_gesture_end():
+    """The memory's token makes it a participant; an answer that says the next frame may
+    end a gesture makes the plant wait for that next frame's answer before the following
+    capture (escher.lockstep.Barrier.wait_early), and only then."""
+    from escher.lockstep import MEMORY
+
+    net = MemoryBus()
+    peer = net.attach()
+    barrier = _barrier(net)
+    token = peer.token("escher/h/lockstep/memory/memory")
+    _drain(barrier)
+    assert barrier.joints == {MEMORY} and barrier.refused_tokens == 0
+    for f in range(3):
+        barrier.open(f)
+    assert barrier.required(0) == {MEMORY}
+    assert not barrier.wait(0, timeout=0.01) and barrier.misses == 1, "frame 0 had no memory answer"
+    assert barrier.answer(MEMORY, 1)
+    assert barrier.wait_early(2, timeout=0.01), "nobody announced frame 2: no early wait"
+    assert barrier.answer(MEMORY, 1, early_next=True) and barrier.early == {2: {MEMORY}}
+    assert not barrier.wait_early(2, timeout=0.01) and barrier.misses == 2
+    barrier.open(3)
+    assert barrier.answer(MEMORY, 2, early_next=True)
+    assert barrier.answer(MEMORY, 3) and barrier.wait_early(3, timeout=0.01) and barrier.misses == 2
+    token.undeclare()

@@ -8,7 +8,10 @@ import threading
 from escher.bus import MemoryBus
 from escher.node import Node, query_config
 from escher.schemas import codec
-from escher.schemas.messages import Category, ConfigRequest, JointCommand, Prototype, TargetObservation
+from escher.schemas.messages import (
+    Category, ConfigRequest, JointCommand, MemoryAnswer, Prototype, TargetObservation,
+)
+from escher.services.memory.pattern import FrameSample
 from escher.services.memory import service as memory_service
 
 from escher_support import wait_for_token
@@ -49,6 +52,7 @@ def test_memory_service_categorises_reproduces_and_restores(tmp_path):
         publish(plant, frames)
         reply = query_config(plant, "h", "memory")  # answered after the frames queued before it
         assert reply.ok and reply.mode == "full" and reply.params["gestures"] == 30
+        late = reply.params["late"]
         assert not query_config(plant, "h", "memory", ConfigRequest(op="set", params={"rows": 3})).ok
         assert query_config(plant, "h", "memory", ConfigRequest(op="set", mode="recall")).mode == "recall"
     finally:
@@ -56,6 +60,9 @@ def test_memory_service_categorises_reproduces_and_restores(tmp_path):
         thread.join(5)
         node.close()
     assert [c.gesture for c in cats] == list(range(30))
+    # No controller played them (every command says adaptive), as when a prototype comes
+    # late in realtime: each is counted, one per joint (but those stamped after the stream).
+    assert late > 0 and late == sum(p.frame <= frames[-1].frame for p in protos)
     assert [c.frame for c in cats] == [end for _, end, _ in truth]
     assert protos and all(p.frame == c.frame + 13 for c in cats if c.reproduce for p in protos
                           if p.class_id == c.class_id and p.t == c.t)
@@ -72,3 +79,43 @@ def test_memory_service_categorises_reproduces_and_restores(tmp_path):
         second.request_stop()
         thread.join(5)
         second.close()
+
+
+def test_memory_answers_every_frame_in_order_and_announces_each_gesture_end(tmp_path):
+    """The memory as a lockstep participant: one answer per frame, in frame order, blank
+    frames answered without any command but the frame that ends a gesture; the answer
+    before that frame says so (the plant then waits for its answer early), and its answer
+    comes after its category and prototypes."""
+    net = MemoryBus()
+    plant = net.attach()
+    heard: list[tuple[str, object]] = []
+    plant.subscribe("escher/h/memory/**", lambda k, p: heard.append((k.rsplit("/", 2)[-2], codec.decode_any(p))))
+    frames, truth = stream(12, seed=3)
+    node = Node("memory", "h", net.attach())
+    thread = threading.Thread(target=memory_service.run, args=(node, args_for(tmp_path, "--state", "none")))
+    thread.start()
+    try:
+        assert wait_for_token(plant, "escher/h/alive/memory", timeout=10)
+        assert wait_for_token(plant, "escher/h/lockstep/memory/memory", timeout=10)
+        # Commands of blank frames never sent (they need only the observations), but for
+        # the frame that ends a gesture (its 4th blank): that one waits for its commands.
+        closing = {end + 4 for _, end, _ in truth}
+        publish(plant, [f if f.seen or f.frame in closing else FrameSample(f.frame, f.t, False, {}, {}, f.flow)
+                        for f in frames])
+        reply = query_config(plant, "h", "memory")
+        assert reply.ok and reply.params["gestures"] == 12
+    finally:
+        node.request_stop()
+        thread.join(5)
+        node.close()
+    answers = [m for _, m in heard if isinstance(m, MemoryAnswer)]
+    assert [a.frame for a in answers] == [f.frame for f in frames]
+    ends = {m.frame for _, m in heard if isinstance(m, Category)}
+    detected = {a.frame for a in answers if a.frame - 4 in ends}  # 4 blank frames end a gesture
+    assert detected and {a.frame + 1 for a in answers if a.closes_next} == detected
+    sent = {a.frame: a.prototypes for a in answers}
+    assert sum(sent.values()) == sum(isinstance(m, Prototype) for _, m in heard) > 0
+    for i, (_, m) in enumerate(heard):  # each prototype comes before its frame's answer
+        if isinstance(m, Prototype):
+            answer = next(a for _, a in heard[i:] if isinstance(a, MemoryAnswer))
+            assert answer.prototypes > 0 and answer.frame + 13 - 4 == m.frame

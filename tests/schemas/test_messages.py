@@ -12,7 +12,8 @@ from escher.schemas import codec, keys
 from escher.schemas.export import export, json_schema
 from escher.schemas.messages import (
     MESSAGES, Category, Clock, ConfigReply, ConfigRequest, EyeTruth, FelDiagnostics, Frame,
-    GroundTruth, JointCommand, JointReading, JointState, Progress, Prototype, TargetObservation,
+    GroundTruth, JointCommand, JointReading, JointState, MemoryAnswer, Progress, Prototype,
+    TargetObservation,
 )
 
 JOINT_READINGS = {j: JointReading(q=0.1 * i, qdot=-0.2 * i) for i, j in
@@ -36,6 +37,7 @@ SAMPLES = {
     Category: Category(t=2.0, frame=60, gesture=4, winner=(3, 5), class_id=2, membership=0.8,
                        quantisation_error=0.4),
     Prototype: Prototype(t=2.0, frame=61, joint="vergence_left", class_id=2, values=[0.1, 0.2, 0.0]),
+    MemoryAnswer: MemoryAnswer(t=2.0, frame=64, prototypes=4, closes_next=True),
     ConfigRequest: ConfigRequest(op="set", mode="linear", params={"gain": 2e-4, "name": "x", "on": True}),
     ConfigReply: ConfigReply(ok=True, service="fel-pan", mode="adaptive", params={"gain": 1e-4},
                              dropped={"escher/h/x": 2}),
