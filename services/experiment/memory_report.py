@@ -22,15 +22,19 @@ GOALS = {  # section, metric, label, paper, goal, comparison
     "rows": [
         ("categorisation", "classes", "Fig 8: classes found", "3 clear + 1 uncertain", 4.0, "eq"),
         ("categorisation", "adjusted_rand_index", "Fig 8: adjusted Rand index vs hidden labels", "—", 0.9, "ge"),
-        ("categorisation", "purity", "Fig 8: purity", "—", None, None),
-        ("recognition", "accuracy", "Recognition of held-out gestures", "—", 0.95, "ge"),
+        ("categorisation", "purity", "Fig 8: purity", "—", 0.95, "ge"),
+        ("recognition", "gestures", "Held-out gestures scored per seed", "—", 20.0, "ge"),
+        ("recognition", "accuracy", "Recognition of held-out gestures", "described", 0.95, "ge"),
+        ("novelty", "novel_flagged_share", "A kind never trained flagged as novel", "described", 0.9, "ge"),
+        ("novelty", "known_flagged_share", "Held-out known gestures flagged as novel", "—", None, None),
         ("novelty", "qe_ratio_novel_over_known", "Quantisation error, novel / known", "—", None, None),
-        ("imitation", "correlation_typical_median", "Imitation: reproduced vs typical motion (r)", "—", 0.9, "ge"),
+        ("imitation", "correlation_typical_median", "Imitation: reproduced vs typical motion (r)", "described", 0.9, "ge"),
         ("imitation", "correlation_prototype_median", "Imitation: reproduced vs prototype played (r)", "—", None, None),
         ("stability_memory", "after_over_before_median", "Tracking after / before a discontinuity, with memory", "—", 1.1, "le"),
         ("stability_none", "after_over_before_median", "Tracking after / before a discontinuity, without", "—", None, None),
     ],
 }
+QUICK_GOALS = {("recognition", "gestures"): 8.0}  # quick runs: at least 8 held-out gestures
 
 
 def _dir(out: Path, seed: int, name: str) -> Path:
@@ -55,9 +59,11 @@ def score_memory(out: Path, seed: int) -> dict:
     recall = ms.load_run(_dir(out, seed, "memory_recall") / "run.mcap")
     none = ms.load(_dir(out, seed, "memory_none") / "run.mcap")
     imitation = ms.imitation(recall)
+    names = ms.majority(m, labels)
     return {
+        "confusion": ms.confusion(recall, names),
         "categorisation": ms.categorisation(m, labels),
-        "recognition": ms.recognition(recall, ms.majority(m, labels)),
+        "recognition": ms.recognition(recall, names),
         "novelty": ms.novelty(m, labels, seed),
         "imitation": {k: v for k, v in imitation.items() if k != "rows"},
         "stability_memory": ms.stability(recall.data),
@@ -72,8 +78,10 @@ def memory_report(out: Path, seeds: list[int] | int = 0, quick: bool = False) ->
 
     seeds = [seeds] if isinstance(seeds, int) else list(seeds)
     per_seed = [score_memory(out, s) for s in seeds]
+    confusions = [p.pop("confusion") for p in per_seed]
+    total = _sum_confusions(confusions)
     summary = aggregate(per_seed)
-    names = figures(out, seeds[0])
+    names = figures(out, seeds[0], confusions[0])
     verdict = "met (quick: indicative)" if quick else "met"
     lines = ["## Sensorimotor memory (§4, Fig 8)", "",
              f"{len(seeds)} seed(s){', quick runs' if quick else ''}: per seed, a training run (memory learning), "
@@ -84,6 +92,7 @@ def memory_report(out: Path, seeds: list[int] | int = 0, quick: bool = False) ->
         stat = summary.get(section, {}).get(name)
         if stat is None:
             continue
+        goal = QUICK_GOALS.get((section, name), goal) if quick else goal
         row = Row(section, name, label, paper, goal, cmp)
         spread = f" [{_fmt(stat['min'])}–{_fmt(stat['max'])}]" if stat["seeds"] > 1 else ""
         goal_text = "—" if goal is None else ROW_MET[cmp or ""] + _fmt(goal)
@@ -92,12 +101,37 @@ def memory_report(out: Path, seeds: list[int] | int = 0, quick: bool = False) ->
     lines += ["", f"Training gestures per seed: {_fmt(c['patterns']['median'])} [{_fmt(c['patterns']['min'])}–"
               f"{_fmt(c['patterns']['max'])}]; reproductions played per seed: {_fmt(im['reproductions']['median'])}. "
               f"Figures from seed {seeds[0]}.", ""]
+    lines += _confusion_table(total, len(seeds))
     lines += [f"![{n}]({n})" for n in names]
-    return "\n".join(lines) + "\n", names, {"summary": summary, "per_seed": per_seed, "seeds": seeds}
+    return "\n".join(lines) + "\n", names, {"summary": summary, "per_seed": per_seed, "seeds": seeds,
+                                             "confusion": total, "confusion_per_seed": confusions}
 
 
-def figures(out: Path, seed: int) -> list[str]:
-    """Fig 8 (U-matrix with the classes found and the hidden labels) and the imitation figure."""
+def _sum_confusions(confusions: list[dict[str, dict[str, int]]]) -> dict[str, dict[str, int]]:
+    total: dict[str, dict[str, int]] = {}
+    for conf in confusions:
+        for truth, row in conf.items():
+            for found, n in row.items():
+                total.setdefault(truth, {})[found] = total.get(truth, {}).get(found, 0) + n
+    return total
+
+
+def _confusion_table(total: dict[str, dict[str, int]], seeds: int) -> list[str]:
+    """The held-out gestures' confusion matrix (all seeds together) as a markdown table."""
+    if not total:
+        return []
+    truths = sorted(total)
+    found = sorted({f for row in total.values() for f in row}, key=lambda f: (f not in truths, f == "none", f))
+    lines = [f"Recognition of the held-out gestures, {seeds} seed(s) together: hidden kind (rows) against "
+             "the class it was recognised as, named by its training majority (columns; *none*: no class).", "",
+             "| hidden kind | " + " | ".join(found) + " |", "|---|" + "---|" * len(found)]
+    lines += [f"| {t} | " + " | ".join(str(total[t].get(f, 0)) for f in found) + " |" for t in truths]
+    return lines + [""]
+
+
+def figures(out: Path, seed: int, confusion: dict[str, dict[str, int]] | None = None) -> list[str]:
+    """Fig 8 (U-matrix with the classes found and the hidden labels, beside the held-out
+    gestures' confusion matrix) and the imitation figure."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,7 +140,7 @@ def figures(out: Path, seed: int) -> list[str]:
     m, state = ms.restore_map(_dir(out, seed, "memory_train") / STATE)
     train = ms.load(_dir(out, seed, "memory_train") / "run.mcap")
     labels = ms.pattern_labels(state, train)
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    fig, (ax, cax) = plt.subplots(1, 2, figsize=(10.5, 5), gridspec_kw={"width_ratios": [1.1, 1]})
     ax.imshow(m.u_matrix(), cmap="Greys", origin="upper")
     classes = m.unit_class
     for r in range(classes.shape[0]):
@@ -123,6 +157,7 @@ def figures(out: Path, seed: int) -> list[str]:
     ax.set_title("Fig 8: U-matrix (dark = boundary), classes found (red),\nhidden labels of the gestures (letters)")
     ax.set_xticks([])
     ax.set_yticks([])
+    _confusion_axes(cax, confusion or {}, seed)
     names = [_save(fig, out / "fig8_umatrix.png")]
 
     recall = ms.load_run(_dir(out, seed, "memory_recall") / "run.mcap")
@@ -151,6 +186,21 @@ def figures(out: Path, seed: int) -> list[str]:
         fig.suptitle("Imitation: tracking the stimulus (grey), then the memory's reproduction (red)")
         names.append(_save(fig, out / "memory_imitation.png"))
     return names
+
+
+def _confusion_axes(ax, confusion: dict[str, dict[str, int]], seed: int) -> None:
+    truths = sorted(confusion)
+    found = sorted({f for row in confusion.values() for f in row}, key=lambda f: (f not in truths, f == "none", f))
+    table = np.array([[confusion[t].get(f, 0) for f in found] for t in truths]) if truths else np.zeros((0, 0))
+    if table.size:
+        ax.imshow(table, cmap="Blues")
+        for (i, j), n in np.ndenumerate(table):
+            ax.text(j, i, str(n), ha="center", va="center", color="white" if n > table.max() / 2 else "black")
+    ax.set_xticks(range(len(found)), found, rotation=30, ha="right")
+    ax.set_yticks(range(len(truths)), truths)
+    ax.set_xlabel("recognised as (class named by its training majority)")
+    ax.set_ylabel("hidden kind")
+    ax.set_title(f"Held-out gestures of seed {seed}: confusion matrix")
 
 
 def _save(fig, path: Path) -> str:

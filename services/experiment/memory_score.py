@@ -16,7 +16,7 @@ import numpy as np
 
 from escher.schemas.codec import decode_any
 from escher.schemas.messages import JOINTS, Category, Prototype
-from escher.services.memory.core import MemoryParams, load_state
+from escher.services.memory.core import load_state, saved_params
 from escher.services.memory.som import SensorimotorMap
 from escher.services.recorder.read import Report, read_messages
 
@@ -51,7 +51,7 @@ def load_run(path: Path) -> MemoryRunData:
 def restore_map(state_path: Path) -> tuple[SensorimotorMap, dict]:
     """The saved map, exactly as the memory left it, and the state's arrays."""
     state = load_state(state_path)
-    params = MemoryParams.model_validate(state["meta"]["params"])  # type: ignore[index]
+    params = saved_params(state["meta"]["params"])  # type: ignore[index]
     m = SensorimotorMap(params.spec().length, params.som)
     m.load({k: state[k] for k in ("weights", "patterns", "unit_class", "counters")})  # type: ignore[misc]
     return m, state
@@ -119,10 +119,24 @@ def recognition(run: MemoryRunData, names: dict[int, str]) -> dict[str, float]:
             "membership_median": float(np.median([c.membership for c in cats])) if cats else math.nan}
 
 
+def confusion(run: MemoryRunData, names: dict[int, str]) -> dict[str, dict[str, int]]:
+    """Per hidden label of a held-out gesture, how often it was recognised as each class
+    (named by its training majority; ``none``: no class)."""
+    out: dict[str, dict[str, int]] = {}
+    for c in run.categories:
+        truth = run.data.label[c.frame] or "?"
+        found = names.get(c.class_id, f"class {c.class_id}") if c.class_id is not None else "none"
+        row = out.setdefault(truth, {})
+        row[found] = row.get(found, 0) + 1
+    return out
+
+
 def novelty(m: SensorimotorMap, labels: list[str], seed: int = 0) -> dict[str, float]:
     """Quantisation error of a never-seen kind against known ones: per kind, a map with the
-    same schedule learns the other kinds' patterns; the left-out kind is novel to it."""
-    ratios, novel_qe, known_qe = [], [], []
+    same schedule learns the other kinds' patterns; the left-out kind is novel to it. Also
+    the share of the left-out kind's patterns the map flags as novel, and of held-out
+    patterns of the kinds it knows (false alarms)."""
+    ratios, novel_qe, known_qe, flagged, false_alarms = [], [], [], [], []
     data, arr = m.patterns, np.array(labels)
     for kind in sorted(set(labels)):
         others = data[arr != kind]
@@ -134,12 +148,16 @@ def novelty(m: SensorimotorMap, labels: list[str], seed: int = 0) -> dict[str, f
             fresh.learn(x)
         q_known = fresh.quantisation_error(others[-held:])
         q_novel = fresh.quantisation_error(data[arr == kind])
+        flagged += [fresh.identify(x).novel for x in data[arr == kind]]
+        false_alarms += [fresh.identify(x).novel for x in others[-held:]]
         novel_qe.append(q_novel)
         known_qe.append(q_known)
         ratios.append(q_novel / q_known)
     return {"qe_novel_median": float(np.median(novel_qe)) if novel_qe else math.nan,
             "qe_known_median": float(np.median(known_qe)) if known_qe else math.nan,
-            "qe_ratio_novel_over_known": float(np.median(ratios)) if ratios else math.nan}
+            "qe_ratio_novel_over_known": float(np.median(ratios)) if ratios else math.nan,
+            "novel_flagged_share": float(np.mean(flagged)) if flagged else math.nan,
+            "known_flagged_share": float(np.mean(false_alarms)) if false_alarms else math.nan}
 
 
 def _segments(data: RunData) -> list[tuple[int, int, str]]:

@@ -193,7 +193,7 @@ class MemoryCore:
         with np.load(Path(path), allow_pickle=False) as data:
             state = {k: data[k] for k in data.files}
         meta = json.loads(str(state.pop("meta")))
-        saved = MemoryParams.model_validate(meta["params"])
+        saved = saved_params(meta["params"])
         if saved.spec().length != self.spec.length:
             raise ValueError(f"saved patterns have {saved.spec().length} values, this memory's have {self.spec.length}")
         self.map.load(state)
@@ -201,6 +201,15 @@ class MemoryCore:
         self.motor = [Motor(s, float(sc), int(fr), int(a), int(b)) for s, sc, fr, (a, b)
                       in zip(state["shapes"], meta["scales"], meta["frames"], spans, strict=True)]
         self.gestures, self.reproduced, self.skipped = meta["gestures"], meta["reproduced"], meta["skipped"]
+
+
+REMOVED_SOM_PARAMS = ("min_gap", "split")  # the jump cut's, before the silhouette cut
+
+
+def saved_params(params: dict) -> MemoryParams:
+    """The parameters a saved state was made with (those no longer used are dropped)."""
+    som = {k: v for k, v in params.get("som", {}).items() if k not in REMOVED_SOM_PARAMS}
+    return MemoryParams.model_validate({**params, "som": som})
 
 
 def load_state(path: Path) -> dict[str, object]:

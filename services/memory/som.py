@@ -11,15 +11,23 @@ fixed number of gestures. Here, after ``n`` patterns,
 so the map orders itself quickly and stays plastic (a new kind of gesture still finds
 room on it) without forgetting what it knows (the floor is small).
 
-Emergent classes are read off the map automatically: the codebook vectors of units
-that won at least one remembered pattern are clustered by average linkage, cut at the
-most clusters whose last merge is a jump (at least ``min_gap`` times the merge below
-it) and clearly above the noise (``split`` times the median quantisation error): the
-U-matrix's ridges are those jumps, neighbouring units on two sides of a ridge being
-far apart; clusters with
-fewer than ``min_members`` patterns stay unassigned; units that won nothing take the
-class of the nearest unit that did. Class numbers are kept stable across re-readings by
-matching each new cluster to the old class most of its patterns had.
+Emergent classes are read off the map automatically, by a hierarchical cut of its
+prototypes: the codebook vectors of units that won at least one remembered pattern are
+clustered by average linkage, and the number of classes is the cut whose classes are
+best separated by the silhouette criterion (Rousseeuw 1987), computed on the remembered
+patterns (the most recent 600), each in its winning unit's class: the silhouette of a
+pattern compares its mean distance to its own class with its mean distance to the
+nearest other class, so it rewards what the U-matrix shows, tight regions between
+ridges. A cluster holding less than ``min_share``
+of the remembered patterns (or fewer than ``min_members``) is no class: its units join the
+nearest class, for the criterion and after it. If no cut reaches a silhouette of
+``structure`` (0.5: Kaufman & Rousseeuw's least "reasonable structure"; a single kind of
+gesture, cut in two, scores 0.35–0.45, four kinds cut in four 0.74–0.83), the map holds
+one class. Units that won nothing take the class of the nearest unit that did.
+Class numbers are kept stable across re-readings by matching each new cluster to the
+old class most of its patterns had. (An earlier cut, at the largest jump in merge
+height, found one class on maps that separated four kinds cleanly: the jump criterion
+depends on how evenly the kinds are spread, the silhouette does not.)
 
 A new pattern is identified by its quantisation error (distance to its best-matching
 unit) and a k-nearest-neighbour membership probability: the share of its ``k`` nearest
@@ -36,6 +44,9 @@ from minisom import MiniSom
 from pydantic import BaseModel, ConfigDict, Field
 
 
+CRITERION_PATTERNS = 600  # the most recent patterns the silhouette is computed on
+
+
 class SomParams(BaseModel):
     """The map's size and schedule, and the recognition parameters."""
 
@@ -50,9 +61,9 @@ class SomParams(BaseModel):
     tau: float = Field(20.0, gt=0, description="patterns over which the schedule halves towards its floor")
     k: int = Field(7, ge=1, le=100, description="neighbours of the membership vote")
     min_members: int = Field(3, ge=1)
+    min_share: float = Field(0.05, ge=0, lt=1, description="a class holds at least this share of the patterns")
     max_classes: int = Field(8, ge=1, le=64)
-    min_gap: float = Field(2.0, gt=1, description="merge-height ratio that separates two classes")
-    split: float = Field(2.0, ge=0, description="classes are further apart than this × the median quantisation error")
+    structure: float = Field(0.5, ge=-1, le=1, description="least silhouette of a cut into several classes")
     novelty: float = Field(2.0, gt=0, description="novel: quantisation error above this × the members' 90th percentile")
     max_patterns: int = Field(2000, ge=10)
     seed: int = 0
@@ -101,18 +112,8 @@ def average_linkage(points: np.ndarray) -> list[tuple[int, int, float]]:
     return merges
 
 
-def cut(merges: list[tuple[int, int, float]], n: int, max_classes: int, min_gap: float,
-        floor: float = 0.0) -> np.ndarray:
-    """Labels of ``n`` points: the most clusters (up to ``max_classes``) whose last merge is
-    both a jump (``min_gap`` times the merge below it) and above ``floor`` (the noise scale)."""
-    if n <= 1:
-        return np.zeros(n, int)
-    heights = np.array([h for _, _, h in merges])
-    best_k = 1
-    for k in range(2, min(max_classes, n - 1) + 1):  # a cut needs a merge below it
-        upper, lower = heights[n - k], heights[n - k - 1]
-        if upper > floor and upper > min_gap * max(lower, 1e-12):
-            best_k = k
+def partition(merges: list[tuple[int, int, float]], n: int, k: int) -> np.ndarray:
+    """Labels (0..k-1, in order of first appearance) of ``n`` points after ``n - k`` merges."""
     parent = list(range(2 * n - 1))
 
     def find(i: int) -> int:
@@ -121,12 +122,77 @@ def cut(merges: list[tuple[int, int, float]], n: int, max_classes: int, min_gap:
             i = parent[i]
         return i
 
-    for step, (a, b, _) in enumerate(merges[: n - best_k]):
+    for step, (a, b, _) in enumerate(merges[: n - max(1, k)]):
         parent[find(a)] = n + step
         parent[find(b)] = n + step
     roots = [find(i) for i in range(n)]
     order = {r: i for i, r in enumerate(dict.fromkeys(roots))}
-    return np.array([order[r] for r in roots])
+    return np.array([order[r] for r in roots], int)
+
+
+def silhouette(d: np.ndarray, labels: np.ndarray, weights: np.ndarray) -> float:
+    """Mean silhouette of points with multiplicities ``weights`` (a unit standing for the
+    patterns it won), from their distance matrix ``d``; -1 for fewer than two classes."""
+    classes = np.unique(labels)
+    if len(classes) < 2:
+        return -1.0
+    member = labels[None, :] == classes[:, None]  # (classes, points)
+    mass = member @ weights  # patterns per class
+    sums = d @ (member * weights).T  # (points, classes): weighted distance sums
+    own = np.searchsorted(classes, labels)
+    rows = np.arange(len(labels))
+    alone = mass[own] - 1 <= 0
+    a = sums[rows, own] / np.where(alone, 1.0, mass[own] - 1)  # the point's own copies are at 0
+    other = sums / mass
+    other[rows, own] = np.inf
+    b = other.min(axis=1)
+    s = np.where(alone, 0.0, (b - a) / np.maximum(np.maximum(a, b), 1e-12))
+    return float(np.sum(s * weights) / np.sum(weights))
+
+
+def cut(points: np.ndarray, patterns: np.ndarray, owner: np.ndarray, max_classes: int,
+        min_size: float, structure: float) -> np.ndarray:
+    """Class labels of ``points`` (the codebook vectors of the units that won ``patterns``;
+    ``owner[i]`` is the unit of pattern ``i``): the average-linkage cut of the units whose
+    classes give the patterns the best silhouette, clusters of fewer than ``min_size``
+    patterns joined to the nearest unit's class; one class if no cut reaches ``structure``."""
+    n = len(points)
+    if n <= 2:
+        return np.zeros(n, int)
+    weights = np.bincount(owner, minlength=n).astype(float)
+    d = _distances(points)
+    dp = _distances(patterns)
+    merges = average_linkage(points)
+    best, best_s = np.zeros(n, int), structure
+    seen: set[tuple[int, ...]] = set()
+    for k in range(2, n):
+        raw = partition(merges, n, k)
+        big = np.bincount(raw, weights=weights) >= min_size
+        if not 2 <= big.sum() <= max_classes:
+            continue
+        labels = raw.copy()
+        keep = big[raw]
+        for i in np.flatnonzero(~keep):  # a light cluster's units join the nearest kept unit
+            labels[i] = raw[np.flatnonzero(keep)[np.argmin(d[i, keep])]]
+        key = tuple(partition_key(labels))
+        if key in seen:
+            continue
+        seen.add(key)
+        score = silhouette(dp, labels[owner], np.ones(len(owner)))
+        if score > best_s + 1e-12:
+            best, best_s = labels, score
+    return np.array(partition_key(best), int)
+
+
+def _distances(x: np.ndarray) -> np.ndarray:
+    sq = (x ** 2).sum(1)
+    return np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2 * x @ x.T, 0.0))
+
+
+def partition_key(labels: np.ndarray) -> list[int]:
+    """The labels renumbered in order of first appearance (equal partitions, equal keys)."""
+    order: dict[int, int] = {}
+    return [order.setdefault(int(c), len(order)) for c in labels]
 
 
 class SensorimotorMap:
@@ -209,13 +275,14 @@ class SensorimotorMap:
         units = np.full(p.rows * p.cols, -1, int)
         if len(hit) >= 1:
             codebook = self.weights.reshape(-1, self.length)
-            errors = self._errors(win)
-            floor = p.split * float(np.median(errors))
-            labels = cut(average_linkage(codebook[hit]), len(hit), p.max_classes, p.min_gap, floor)
+            min_size = max(p.min_members, p.min_share * len(self.patterns))
+            recent = slice(-CRITERION_PATTERNS, None)  # the criterion's cost is quadratic in them
+            labels = cut(codebook[hit], self.patterns[recent], np.searchsorted(hit, flat[recent]),
+                         p.max_classes, min_size, p.structure)
             members = np.bincount(labels, weights=counts)
             taken: set[int] = set()
             for c in np.argsort(-members, kind="stable"):
-                if members[c] < p.min_members:
+                if members[c] < min_size:
                     continue
                 mine = np.isin(flat, hit[labels == c])
                 votes = old[mine][old[mine] >= 0]

@@ -9,6 +9,9 @@ import numpy as np
 from escher.services.memory.pattern import FrameSample
 
 KINDS = ("horizontal", "vertical", "circular", "depth")
+#: two more kinds, for maps that must find up to six: a diagonal sweep, and the circle
+#: turned the other way
+MORE_KINDS = ("diagonal", "counter")
 
 
 def motion(kind: str, amp: float, ph: float) -> tuple[float, float, float, float, float, float]:
@@ -19,6 +22,8 @@ def motion(kind: str, amp: float, ph: float) -> tuple[float, float, float, float
         "vertical": (amp * s, 0.0, 0.0, 0.0, c, 0.0),
         "circular": (-amp * c, amp * s, amp * s, c, s, 0.0),
         "depth": (0.0, 0.3 * amp * s, -0.3 * amp * s, 0.0, 0.0, c),
+        "diagonal": (amp * s, amp * s, amp * s, c, c, 0.0),
+        "counter": (amp * c, amp * s, amp * s, c, -s, 0.0),
     }[kind]
 
 

@@ -111,3 +111,34 @@ def test_a_state_for_another_layout_is_refused(tmp_path):
     other = MemoryCore(MemoryParams(flow=False))
     with pytest.raises(ValueError, match="values"):
         other.restore(tmp_path / "m.npz")
+
+
+def test_a_recognised_gesture_triggers_playback_that_gates_learning_an_unrecognised_one_does_not():
+    """Precedence of the memory over adaptation (paper §4): a gesture of a known kind is
+    recognised and answered by its class's prototype, and the controller playing it does
+    not learn; a gesture of a kind never trained is novel: no prototype, and the same
+    controller goes on learning from the same input."""
+    from memory_synth import MORE_KINDS
+
+    core, _ = trained(60)
+    core.set_mode("recall")
+    known, _ = stream(4, seed=23)
+    unknown, _ = stream(4, seed=22, kinds=MORE_KINDS)
+    recognised = [a for a in (core.add(f) for f in known) if a is not None]
+    novel = [a for a in (core.add(f) for f in unknown) if a is not None]
+    assert len(recognised) == len(novel) == 4
+    assert all(a.category.reproduce and not a.category.novel and a.prototypes for a in recognised)
+    assert all(a.category.novel and not a.category.reproduce and not a.prototypes for a in novel)
+    recognised, novel = recognised[0], novel[0]
+
+    def learning(prototypes: list[Prototype], start: int) -> list[bool]:
+        ctl = FelController(FelParams(joint="vergence_left"), mode="adaptive")
+        for p in prototypes:
+            if p.joint == "vergence_left":
+                ctl.play(p)
+        return [ctl.step(JointInput(frame=k, t=k / 30, seen=True, error=(40.0, 0.0), q=0.0)).learned
+                for k in range(start, start + 20)]
+
+    assert not any(learning(recognised.prototypes, recognised.prototypes[0].frame))
+    # (a controller's first update waits for its loop delay: 2 frames)
+    assert all(learning(novel.prototypes, recognised.prototypes[0].frame)[2:])

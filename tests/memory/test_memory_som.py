@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from escher.services.memory.pattern import PatternSpec, Segmenter, build_pattern
-from escher.services.memory.som import SensorimotorMap, SomParams, average_linkage, cut, schedule
+from escher.services.memory.som import SensorimotorMap, SomParams, cut, schedule
 
 from memory_synth import stream
 
@@ -109,9 +109,52 @@ def test_the_map_stays_plastic_for_a_class_that_comes_late():
     assert len(m.classes) == 4
 
 
-def test_average_linkage_cut_at_the_largest_gap():
-    pts = np.array([[0.0], [0.1], [0.2], [5.0], [5.1], [10.0], [10.2]])
-    labels = cut(average_linkage(pts), len(pts), max_classes=5, min_gap=1.5, floor=1.0)
-    assert len(set(labels)) == 3 and labels[0] == labels[2] != labels[3] == labels[4] != labels[5]
-    one = cut(average_linkage(np.array([[0.0], [0.1], [0.2]])), 3, 5, min_gap=10.0)
-    assert set(one) == {0}
+def test_the_cut_picks_the_best_separated_partition_and_one_class_without_structure():
+    rng = np.random.default_rng(5)
+    centres = np.array([[0.0, 0.0], [6.0, 0.0], [0.0, 6.0]])
+    pts = np.vstack([c + rng.normal(0, 0.5, (8, 2)) for c in centres])
+    owner = np.arange(len(pts))  # each point its own unit, winning one pattern: itself
+    labels = cut(pts, pts, owner, max_classes=8, min_size=3, structure=0.5)
+    assert len(set(labels)) == 3 and all(len(set(labels[i:i + 8])) == 1 for i in (0, 8, 16))
+    blob = rng.normal(0, 1, (30, 2))  # one cloud: no cut is well separated
+    assert set(cut(blob, blob, np.arange(30), 8, 3, 0.5)) == {0}
+    # Two real groups and two strays: the strays (fewer than min_size) are no class of their own.
+    two = np.vstack([rng.normal(0, 0.3, (10, 2)), rng.normal(0, 0.3, (10, 2)) + 8, [[4, 20], [20, 4]]])
+    assert len(set(cut(two, two, np.arange(22), 8, 3, 0.5))) == 2
+
+
+@pytest.mark.parametrize("kinds", [1, 2, 3, 4, 5, 6])
+def test_the_classes_found_are_the_hidden_kinds_for_one_to_six_kinds(kinds):
+    """Streams of 1 to 6 hidden kinds (chosen at random from six), seeds no other test
+    uses: the map's classes are the kinds (one kind: one class, not two halves of it)."""
+    from memory_synth import KINDS, MORE_KINDS
+
+    for seed in (301, 302):
+        rng = np.random.default_rng(seed * 10 + kinds)
+        chosen = tuple(str(k) for k in rng.choice(KINDS + MORE_KINDS, kinds, replace=False))
+        frames, truth = stream(30 * kinds, seed=seed, kinds=chosen)
+        seg = Segmenter()
+        x = np.array([build_pattern(g, PatternSpec()).vector for g in (seg.add(f) for f in frames) if g is not None])
+        m = SensorimotorMap(x.shape[1], SomParams(seed=seed))
+        for v in x:
+            m.learn(v)
+        found = m.pattern_classes().tolist()
+        assert len(m.classes) == kinds, (chosen, seed)
+        if kinds > 1:
+            assert adjusted_rand(found, [k for *_, k in truth]) >= 0.9, (chosen, seed)
+
+
+def test_a_full_run_map_that_separates_four_kinds_gets_four_classes():
+    """The map and patterns of a full-length training run (data/full_run_map.npz: 140
+    gestures, four kinds, each in its own region of the U-matrix) on which the earlier cut,
+    at the largest jump in merge height, found a single class (adjusted Rand index 0)."""
+    from pathlib import Path
+
+    data = np.load(Path(__file__).parent / "data" / "full_run_map.npz")
+    m = SensorimotorMap(data["patterns"].shape[1], SomParams())
+    m.som.get_weights()[...] = data["weights"]
+    m.patterns = data["patterns"].astype(float)
+    m.extract_classes()
+    found, labels = m.pattern_classes().tolist(), data["labels"].tolist()
+    assert len(m.classes) == 4
+    assert adjusted_rand(found, labels) >= 0.9
