@@ -44,6 +44,9 @@ def _progress(i: int, n: int, text: str, started: float) -> None:
     sys.stderr.flush()
 
 
+MEMORY_RUNS = "memory"  # `--only memory`: the memory's runs of every seed
+
+
 def _run_dir(out: Path, seed: int, run: Run) -> Path:
     return out / f"seed{seed}" / run.name
 
@@ -89,17 +92,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     plans = {seed: plan(seed, args.quick) for seed in seeds}
     if args.only:
-        unknown = sorted(set(args.only) - {r.name for r in plans[seeds[0]]})
+        unknown = sorted(set(args.only) - {r.name for r in plans[seeds[0]]} - {MEMORY_RUNS})
         if unknown:
-            raise EscherError(f"unknown runs {unknown}; runs are {[r.name for r in plans[seeds[0]]]}")
-    doc = plan_document(seeds, args.quick, memory=not (args.only or args.no_memory))
+            raise EscherError(f"unknown runs {unknown}; runs are {[r.name for r in plans[seeds[0]]]}"
+                              f" and {MEMORY_RUNS!r} (the memory's runs)")
+    memory = not args.no_memory and (not args.only or MEMORY_RUNS in args.only)
+    doc = plan_document(seeds, args.quick, memory=memory)
     commit = _commit()
     (out / "plan.json").write_text(json.dumps(doc, indent=1))
     (out / "commit.txt").write_text(f"{commit or 'unknown'}\n")
     port = args.port or _free_port()
     todo: list[tuple[int, Run | None]] = [
         (seed, run) for seed in seeds for run in plans[seed] if not args.only or run.name in args.only]
-    if not args.only and not args.no_memory:
+    if memory:
         todo += [(seed, None) for seed in seeds]  # the memory experiments (§4), per seed
     started = time.monotonic()
     for i, (seed, run) in enumerate(todo):
@@ -175,6 +180,28 @@ def _print_headline(summary: dict) -> None:
                   f"{'≤' if row.cmp == 'le' else '≥'} {report._fmt(row.goal)}; {row.met(stat).strip('*')})")
 
 
+def cmd_stability(args: argparse.Namespace) -> int:
+    """Run the stability experiment's phases for each seed, with and without the memory,
+    and write ``stability.json`` (per seed and arm: error in (c) / end of (a), the curve)."""
+    from . import report
+    from .stability import PHASES_FILE, run_stability
+
+    if args.seeds < 1:
+        raise EscherError(f"--seeds must be at least 1, got {args.seeds}")
+    out = Path(args.out or Path("reports") / datetime.now().strftime("stability_%Y%m%d_%H%M%S"))
+    out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for seed in range(args.seed0, args.seed0 + args.seeds):
+        results[str(seed)] = run_stability(out, seed, args.quick, args.port or _free_port())
+        for arm, r in results[str(seed)].items():
+            print(f"seed {seed}, {arm}: error in (c) / end of (a) {report._fmt(r['c_over_end_of_a'])}")
+    (out / "stability.json").write_text(json.dumps(report.jsonable(
+        {"phases": PHASES_FILE.read_text(), "quick": args.quick, "commit": _commit(), "seeds": results}),
+        indent=1, allow_nan=False))
+    print(f"results: {out / 'stability.json'}")
+    return 0
+
+
 def cmd_analyze(args: argparse.Namespace) -> int:
     from . import report, score
 
@@ -209,10 +236,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=int, help="seeds to run (default 5, or 1 with --quick)")
     p.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--out", help="report folder (default reports/reproduce_<date>_<time>)")
-    p.add_argument("--only", nargs="+", metavar="RUN", help="run only these runs (no report)")
+    p.add_argument("--only", nargs="+", metavar="RUN",
+                   help="run only these runs (no report); 'memory': the memory's runs (an existing "
+                        "report folder's other recordings stay, `escher analyze` then scores them all)")
     p.add_argument("--no-memory", action="store_true", help="skip the memory experiments (§4)")
     p.add_argument("--port", type=int, help="router port (default: a free one)")
     p.set_defaults(func=_reproduce_defaults)
+
+    p = sub.add_parser("stability", help="the memory's long-term stability experiment (phases a, b, c; "
+                                         "with and without the memory)")
+    p.add_argument("--quick", action="store_true", help="shorter phases")
+    p.add_argument("--seeds", type=int, default=2, help="seeds to run (default 2)")
+    p.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
+    p.add_argument("--out", help="output folder (default reports/stability_<date>_<time>)")
+    p.add_argument("--port", type=int, help="router port (default: a free one)")
+    p.set_defaults(func=cmd_stability)
 
     p = sub.add_parser("analyze", help="recompute a report's figures from its recordings")
     p.add_argument("target", help="a report folder, or one run's recording (run.mcap)")

@@ -89,6 +89,10 @@ def test_reproduce_quick_end_to_end(tmp_path):
               for section, values in metrics["memory"]["summary"].items()}
     assert memory["categorisation"]["classes"] >= 2 and memory["categorisation"]["adjusted_rand_index"] > 0.5
     assert memory["imitation"]["reproductions"] >= 1
+    assert memory["recognition"]["gestures"] >= 8  # held-out gestures scored (quick)
+    assert "| Held-out gestures scored per seed |" in report and "| hidden kind |" in report
+    assert sum(sum(row.values()) for row in metrics["memory"]["confusion"].values()) == \
+        memory["recognition"]["gestures"]
     assert memory["imitation"]["correlation_prototype_median"] > 0.9
     assert math.isfinite(memory["stability_none"]["rms_px_median"])
     assert len(metrics["memory"]["per_seed"]) == 1
@@ -119,3 +123,23 @@ def test_analyze_of_the_committed_sample_is_repeatable():
     first, second = (json.loads(r.stdout) for r in runs)
     assert first == second
     assert first["frames"] == 90 and first["residual_deg"]["right"]["rms"] > 0
+
+
+def test_only_memory_reruns_the_memory_runs_alone_and_plans_them(tmp_path, monkeypatch):
+    """`escher reproduce --only memory` runs each seed's memory experiments and no gaze run,
+    and writes the whole plan (memory included) for `escher analyze`."""
+    import argparse
+
+    from escher.services.experiment import cli, memory_report, stack
+
+    ran = []
+    monkeypatch.setattr(memory_report, "run_memory_experiments", lambda out, seed, quick, port: ran.append(seed))
+    monkeypatch.setattr(stack, "execute", lambda *a, **k: pytest.fail("a gaze run was started"))
+    args = argparse.Namespace(seeds=2, seed0=3, quick=True, out=str(tmp_path), only=["memory"], no_memory=False,
+                              port=7447)
+    assert cli.cmd_reproduce(args) == 0
+    assert ran == [3, 4]
+    doc = json.loads((tmp_path / "plan.json").read_text())
+    assert doc == json.loads(json.dumps(cli.plan_document([3, 4], quick=True, memory=True)))
+    with pytest.raises(Exception, match="unknown runs"):
+        cli.cmd_reproduce(argparse.Namespace(**{**vars(args), "only": ["memory_train"]}))

@@ -1,0 +1,120 @@
+"""The long-term stability experiment (paper §3.6, §4), behind ``escher stability``.
+
+Its phases are a file, ``stability.yaml`` beside this module: (a) the repertoire of
+gestures, tracked while the memory learns it, (b) a discontinuity regime, (c) the
+repertoire again. Each phase is one run through the real stack that resumes the
+controllers' weights (and the memory's map) the phase before left. The same three runs
+are made with the memory (mode ``full``: it learns, recognises and plays prototypes) and
+without it. Scored: the tracking error over (c) against the end of (a) (its last third
+of gestures), per arm, and the error gesture by gesture through (c).
+
+It is not part of ``escher reproduce``'s plan (so the committed report's plan is that
+code's); ``escher stability`` runs it and writes ``stability.json``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field
+
+from escher.services.plant.stimuli import Scenario
+
+from .memory_plan import MemoryRun
+from .plan import ADAPTIVE, HELD, Run, _joints
+
+PHASES_FILE = Path(__file__).with_name("stability.yaml")
+ARMS = ("memory", "none")
+ACQUIRE_S = 0.3  # re-acquisition at a gesture's start, left out of its tracking error
+
+
+class Phase(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str
+    duration_s: float = Field(gt=0)
+    quick_s: float = Field(gt=0)
+    seed_offset: int = 0
+    stimulus: dict
+
+
+def phases(path: Path = PHASES_FILE) -> list[Phase]:
+    doc = yaml.safe_load(Path(path).read_text())
+    return [Phase.model_validate(p) for p in doc["phases"]]
+
+
+def stability_plan(seed: int, quick: bool = False, path: Path = PHASES_FILE) -> dict[str, list[MemoryRun]]:
+    """Per arm (``memory``, ``none``), the phases' runs in order; each resumes the one before."""
+    joints = _joints(HELD, ADAPTIVE, ADAPTIVE, ADAPTIVE)
+    out: dict[str, list[MemoryRun]] = {}
+    for arm in ARMS:
+        runs, before = [], None
+        for ph in phases(path):
+            duration = ph.quick_s if quick else ph.duration_s
+            scenario = Scenario.model_validate({"name": f"stability_{ph.name}", "seed": seed + ph.seed_offset,
+                                                "duration_s": duration + 1, "stimulus": ph.stimulus})
+            name = f"stability_{arm}_{ph.name}"
+            run = Run(name=name, experiment="memory", scenario=scenario, duration_s=duration, joints=joints,
+                      resume_from=before)
+            runs.append(MemoryRun(run=run, memory="full" if arm == "memory" else None,
+                                  resume_memory_from=before if arm == "memory" and before else None))
+            before = name
+        out[arm] = runs
+    return out
+
+
+def run_stability(out: Path, seed: int, quick: bool, port: int) -> dict:
+    from .memory_stack import execute_memory
+
+    ck = out / f"seed{seed}" / "checkpoints"
+    for arm, runs in stability_plan(seed, quick).items():
+        for mr in runs:
+            resume = ck / mr.run.resume_from if mr.run.resume_from else None
+            execute_memory(mr, out / f"seed{seed}" / mr.name, port, f"s{seed}-{mr.name.replace('_', '-')}",
+                           ck / mr.name, resume=resume)
+    return score_stability(out, seed)
+
+
+def gesture_errors(data) -> list[float]:
+    """RMS tracking error (px, both eyes, frames seen) of each gesture, its first
+    ``ACQUIRE_S`` left out."""
+    from .memory_score import _segments
+
+    skip = int(round(ACQUIRE_S / data.period))
+    out = []
+    for start, end, _ in _segments(data):
+        sq = [np.nansum(data.error[e][start + skip:end + 1] ** 2, axis=1)[data.seen[e][start + skip:end + 1]]
+              for e in ("left", "right")]
+        both = np.concatenate(sq)
+        out.append(float(np.sqrt(np.mean(both))) if both.size else math.nan)
+    return out
+
+
+def _rms(values: list[float]) -> float:
+    v = np.array([x for x in values if math.isfinite(x)])
+    return float(np.sqrt(np.mean(v ** 2))) if v.size else math.nan
+
+
+def score_arm(a, c) -> dict[str, object]:
+    """Error in (c) against the end of (a): the last third of (a)'s gestures."""
+    ea, ec = gesture_errors(a), gesture_errors(c)
+    end_a = ea[-max(1, len(ea) // 3):]
+    first_c = ec[: max(1, len(ec) // 3)]
+    return {"gestures_a": len(ea), "gestures_c": len(ec), "rms_end_of_a": _rms(end_a), "rms_c": _rms(ec),
+            "c_over_end_of_a": _rms(ec) / _rms(end_a) if _rms(end_a) > 0 else math.nan,
+            "first_third_of_c_over_end_of_a": _rms(first_c) / _rms(end_a) if _rms(end_a) > 0 else math.nan,
+            "curve_c": ec}
+
+
+def score_stability(out: Path, seed: int) -> dict:
+    from .memory_score import load
+
+    result = {}
+    for arm in ARMS:
+        a = load(out / f"seed{seed}" / f"stability_{arm}_a" / "run.mcap")
+        c = load(out / f"seed{seed}" / f"stability_{arm}_c" / "run.mcap")
+        result[arm] = score_arm(a, c)
+    return result
