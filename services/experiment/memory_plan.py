@@ -3,7 +3,7 @@
 Three runs per seed, in order:
 
 - ``memory_train``: gestures of the four kinds, varied in amplitude and duration, one
-  cycle each, between short blank periods; the memory learns (mode ``learn``), never
+  cycle each, between short blank periods (0.4–0.7 s); the memory learns (mode ``learn``), never
   reproduces. Its map and labelled patterns are the categorisation (Fig 8).
 - ``memory_recall``: new gestures (another seed: held out), with blank periods long
   enough for a reproduction to play in them; the controllers resume what they learned,
@@ -48,9 +48,12 @@ class MemoryRun(BaseModel):
 
 def memory_plan(seed: int, quick: bool = False) -> list[MemoryRun]:
     """The memory runs of one seed, in the order they must run."""
-    train_s, test_s = (60.0, 30.0) if quick else (400.0, 150.0)
+    # Quick: about 70 training gestures (kinds drawn at random: each kind about 17, enough
+    # for the map to separate the four) and at least 8 held out; full: about 155 and at
+    # least 20 held out (5.25 s each on average).
+    train_s, test_s = (180.0, 55.0) if quick else (400.0, 150.0)
     joints = _joints(HELD, ADAPTIVE, ADAPTIVE, ADAPTIVE)
-    base = Gestures(cycles=(1, 1), duration_s=(1.5, 2.5), amplitude_m=(0.1, 0.25), blank_s=(0.6, 1.0))
+    base = Gestures(cycles=(1, 1), duration_s=(1.5, 2.5), amplitude_m=(0.1, 0.25), blank_s=(0.4, 0.7))
     train = Scenario(name="gestures_train", seed=seed, duration_s=train_s + 1, stimulus=base)
     spaced = base.model_copy(update={"blank_s": (3.0, 3.5)})
     test = Scenario(name="gestures_test", seed=seed + 1000, duration_s=test_s + 1, stimulus=spaced)
