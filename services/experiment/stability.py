@@ -1,12 +1,13 @@
 """The long-term stability experiment (paper §3.6, §4), behind ``escher stability``.
 
 Its phases are a file, ``stability.yaml`` beside this module: (a) the repertoire of
-gestures, tracked while the memory learns it, (b) a discontinuity regime, (c) the
-repertoire again. Each phase is one run through the real stack that resumes the
-controllers' weights (and the memory's map) the phase before left. The same three runs
-are made with the memory (mode ``full``: it learns, recognises and plays prototypes) and
-without it. Scored: the tracking error over (c) against the end of (a) (its last third
-of gestures), per arm, and the error gesture by gesture through (c).
+gestures, tracked while the memory learns it, and its end (``a_end``, a probe draw of the
+repertoire), (b) a discontinuity regime, (c) the repertoire again: the same draw as
+``a_end``, gesture for gesture. Each phase is one run through the real stack that
+resumes the controllers' weights (and the memory's map) the phase before left. The same
+runs are made with the memory (in each phase the mode the file gives) and without it.
+Scored: the tracking error over (c) against ``a_end``, per arm, and the error gesture by
+gesture through (c).
 
 It is not part of ``escher reproduce``'s plan (so the committed report's plan is that
 code's); ``escher stability`` runs it and writes ``stability.json``.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import yaml
@@ -38,6 +40,7 @@ class Phase(BaseModel):
     duration_s: float = Field(gt=0)
     quick_s: float = Field(gt=0)
     seed_offset: int = 0
+    memory: Literal["learn", "recall", "full"] = "full"
     stimulus: dict
 
 
@@ -59,7 +62,7 @@ def stability_plan(seed: int, quick: bool = False, path: Path = PHASES_FILE) -> 
             name = f"stability_{arm}_{ph.name}"
             run = Run(name=name, experiment="memory", scenario=scenario, duration_s=duration, joints=joints,
                       resume_from=before)
-            runs.append(MemoryRun(run=run, memory="full" if arm == "memory" else None,
+            runs.append(MemoryRun(run=run, memory=ph.memory if arm == "memory" else None,
                                   resume_memory_from=before if arm == "memory" and before else None))
             before = name
         out[arm] = runs
@@ -98,12 +101,11 @@ def _rms(values: list[float]) -> float:
     return float(np.sqrt(np.mean(v ** 2))) if v.size else math.nan
 
 
-def score_arm(a, c) -> dict[str, object]:
-    """Error in (c) against the end of (a): the last third of (a)'s gestures."""
-    ea, ec = gesture_errors(a), gesture_errors(c)
-    end_a = ea[-max(1, len(ea) // 3):]
+def score_arm(a_end, c) -> dict[str, object]:
+    """Error in (c) against the end of (a) (``a_end``: the same gestures as (c))."""
+    end_a, ec = gesture_errors(a_end), gesture_errors(c)
     first_c = ec[: max(1, len(ec) // 3)]
-    return {"gestures_a": len(ea), "gestures_c": len(ec), "rms_end_of_a": _rms(end_a), "rms_c": _rms(ec),
+    return {"gestures_a_end": len(end_a), "gestures_c": len(ec), "rms_end_of_a": _rms(end_a), "rms_c": _rms(ec),
             "c_over_end_of_a": _rms(ec) / _rms(end_a) if _rms(end_a) > 0 else math.nan,
             "first_third_of_c_over_end_of_a": _rms(first_c) / _rms(end_a) if _rms(end_a) > 0 else math.nan,
             "curve_c": ec}
@@ -114,7 +116,7 @@ def score_stability(out: Path, seed: int) -> dict:
 
     result = {}
     for arm in ARMS:
-        a = load(out / f"seed{seed}" / f"stability_{arm}_a" / "run.mcap")
+        a = load(out / f"seed{seed}" / f"stability_{arm}_a_end" / "run.mcap")
         c = load(out / f"seed{seed}" / f"stability_{arm}_c" / "run.mcap")
         result[arm] = score_arm(a, c)
     return result

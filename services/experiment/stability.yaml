@@ -1,43 +1,51 @@
-# The long-term stability experiment (paper §3.6, §4; issue 15): three phases, run one
-# after the other with the same controllers (each phase resumes the weights, and the
-# memory's map, the phase before left), once with the memory and once without it.
+# The long-term stability experiment (paper §3.6, §4; issue 15): phases run one after the
+# other with the same controllers (each phase resumes the weights, and the memory's map,
+# the phase before left), once with the memory and once without it.
 #
-#   a  the repertoire: gestures of the four kinds, tracked while the memory learns them
-#   b  a discontinuity: another stimulus regime, long enough for the continuously
-#      adapting controllers to drift
-#   c  the repertoire again (the same kinds and ranges, a new draw)
+#   a      the repertoire: gestures of the four kinds, tracked while the memory learns them
+#   a_end  the end of (a): a probe draw of the repertoire (the memory still learning)
+#   b      a discontinuity: another stimulus regime, long enough for the continuously
+#          adapting controllers to drift
+#   c      the repertoire again: the same probe draw as a_end, gesture for gesture
 #
-# Scored: tracking error over (c) against the end of (a) (its last third), with the
-# memory and without it, and the error gesture by gesture through (c).
-# Durations are simulated seconds; `quick_s` is the quick run's.
+# Scored: tracking error over (c) against a_end, with the memory and without it, and the
+# error gesture by gesture through (c). Durations are simulated seconds; `quick_s` is the
+# quick run's; `memory` is the memory's mode in that phase (the memory arm only).
+#
+# (b) was first peripheral flashes (0.8 s each, every 0.6-1.2 s, 10-30 deg away) and then
+# random target jumps with 4 s of fixation after each: without the memory, neither degraded
+# (c) (error in (c) / end of (a): 0.70 and 0.83, seed 0, quick; the jumps keep training
+# the controllers). A still target that the head fixates does: each controller keeps
+# learning from an error near zero, and its weight decay (1e-4 of every weight per
+# update) erodes what the gestures taught it (1.27 over (c), 1.65 over its first third).
 phases:
   - name: a
     duration_s: 240
     quick_s: 120
     seed_offset: 0
-    stimulus:
+    memory: learn
+    stimulus: &repertoire
       kind: gestures
       cycles: [1, 1]
       duration_s: [1.5, 2.5]
       amplitude_m: [0.1, 0.25]
       blank_s: [0.4, 0.7]
+  - name: a_end
+    duration_s: 90
+    quick_s: 60
+    seed_offset: 2000
+    memory: learn
+    stimulus: *repertoire
   - name: b
     duration_s: 240
     quick_s: 120
     seed_offset: 3000
+    memory: full
     stimulus:
-      kind: peripheral_flashes
-      gap_s: [0.6, 1.2]
-      duration_s: 0.8
-      min_offset_deg: 10
-      max_offset_deg: 30
+      kind: fixed_light
   - name: c
     duration_s: 90
     quick_s: 60
     seed_offset: 2000
-    stimulus:
-      kind: gestures
-      cycles: [1, 1]
-      duration_s: [1.5, 2.5]
-      amplitude_m: [0.1, 0.25]
-      blank_s: [0.4, 0.7]
+    memory: full
+    stimulus: *repertoire

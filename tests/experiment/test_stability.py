@@ -1,6 +1,6 @@
 """The long-term stability experiment: its phases are a file, each phase resumes the one
 before, the two arms differ only by the memory, and the score compares (c) with the end
-of (a)."""
+of (a), the same gestures."""
 
 from __future__ import annotations
 
@@ -13,18 +13,20 @@ from escher.services.experiment.stability import PHASES_FILE, phases, score_arm,
 
 
 def test_the_phases_file_makes_three_chained_runs_per_arm_the_same_but_for_the_memory():
-    assert [p.name for p in phases(PHASES_FILE)] == ["a", "b", "c"]
+    assert [p.name for p in phases(PHASES_FILE)] == ["a", "a_end", "b", "c"]
     plan = stability_plan(4)
     memory, none = plan["memory"], plan["none"]
     for arm in (memory, none):
-        assert [m.run.resume_from for m in arm] == [None, arm[0].name, arm[1].name]
+        assert [m.run.resume_from for m in arm] == [None, *[m.name for m in arm[:-1]]]
     for with_, without in zip(memory, none, strict=True):
         assert with_.run.scenario == without.run.scenario and with_.run.joints == without.run.joints
-        assert with_.memory == "full" and without.memory is None
-    assert [m.resume_memory_from for m in memory] == [None, memory[0].name, memory[1].name]
-    a, b, c = (m.run.scenario for m in memory)
+        assert without.memory is None
+    assert [m.memory for m in memory] == ["learn", "learn", "full", "full"]  # it learns the repertoire in (a)
+    assert [m.resume_memory_from for m in memory] == [None, *[m.name for m in memory[:-1]]]
+    a, a_end, b, c = (m.run.scenario for m in memory)
     assert a.stimulus.kind == c.stimulus.kind == "gestures" and b.stimulus.kind != "gestures"
-    assert a.stimulus == c.stimulus and a.seed != c.seed  # the repertoire again, a new draw
+    assert a.stimulus == c.stimulus and a.seed != c.seed  # the repertoire again, a new draw...
+    assert a_end == c.model_copy(update={"name": a_end.name})  # ...the same gestures as the end of (a)
     assert stability_plan(4, quick=True)["none"][0].run.duration_s < none[0].run.duration_s
 
 
@@ -43,10 +45,10 @@ def _data(errors: list[float]) -> SimpleNamespace:
 
 
 def test_the_score_is_the_error_in_c_over_the_end_of_a():
-    a = _data([40.0, 30.0, 20.0, 10.0, 10.0, 10.0])
+    a = _data([10.0, 10.0, 10.0])
     c = _data([20.0, 10.0, 10.0])
     r = score_arm(a, c)
-    assert r["gestures_a"] == 6 and r["gestures_c"] == 3
+    assert r["gestures_a_end"] == 3 and r["gestures_c"] == 3
     assert r["rms_end_of_a"] == pytest.approx(10.0)
     assert r["c_over_end_of_a"] == pytest.approx(np.sqrt((400 + 100 + 100) / 3) / 10)
     assert r["first_third_of_c_over_end_of_a"] == pytest.approx(2.0)
