@@ -78,18 +78,24 @@ def state_path(args: argparse.Namespace, head: str) -> Path | None:
 class InOrder:
     """A frame's parts (observations by eye, commands by joint), handed over in frame order,
     each frame as soon as it is complete: both eyes, and every joint's command if an eye
-    saw the target (or the frame is ``with_commands``). A part of a frame already handed
-    over is ignored; parts of more than ``keep`` frames waiting mean the frame waited for will not complete (a part lost, a
-    memory started mid-frame): it is skipped (``skipped``); a frame far behind the one
-    waited for is a new run (the plant restarted): the order starts again from it."""
+    saw the target (or the frame is ``with_commands``).
 
-    def __init__(self, joints: tuple[str, ...], keep: int = 16) -> None:
-        self.joints, self.keep = joints, keep
+    The frames in progress are the ``keep`` from the one waited for (``next``). A part of a
+    frame already handed over (up to ``keep`` back) is ignored. A part of any other frame
+    (far ahead or far behind) is held aside (at most ``keep`` such frames, the oldest going
+    first) and counted (``out_of_window``); if such a frame completes, it is the stream's
+    own (the frames jumped, or a restarted plant counts from 0 again: ``jumps``,
+    ``restarts``) and the order goes on from it, so forged far-away parts cost nothing
+    but themselves. While ``ahead`` later frames are complete and the one waited for is
+    not, a part of it was lost: it is skipped (``skipped``)."""
+
+    def __init__(self, joints: tuple[str, ...], keep: int = 16, ahead: int = 4) -> None:
+        self.joints, self.keep, self.ahead = joints, keep, ahead
         self.next: int | None = None
-        self.skipped = 0
-        self.restarts = 0
+        self.skipped = self.restarts = self.jumps = self.out_of_window = 0
         self.with_commands: int | None = None  # a blank frame that must wait for its commands too
         self._parts: dict[int, dict[str, object]] = {}
+        self._aside: dict[int, dict[str, object]] = {}
 
     def _complete(self, frame: int, parts: dict[str, object] | None) -> bool:
         if parts is None or not all(e in parts for e in EYES):
@@ -98,24 +104,37 @@ class InOrder:
         return (not seen and frame != self.with_commands) or all(j in parts for j in self.joints)
 
     def add(self, frame: int, name: str, part: object) -> list[dict[str, object]]:
-        if self.next is not None and frame < self.next:
-            if frame >= self.next - self.keep:
-                return []  # late: that frame was handed over (or skipped)
-            self.restarts += 1
-            self._parts.clear()
-            self.next = None
-        self._parts.setdefault(frame, {})[name] = part
         if self.next is None:
-            self.next = min(self._parts)
+            self.next = frame
+        if self.next - self.keep <= frame < self.next:
+            return []  # late: that frame was handed over (or skipped)
+        if not self.next <= frame < self.next + self.keep:
+            self.out_of_window += 1
+            parts = self._aside.pop(frame, {})
+            parts[name] = part
+            self._aside[frame] = parts  # the newest last
+            if not self._complete(frame, parts):
+                while len(self._aside) > self.keep:
+                    del self._aside[next(iter(self._aside))]
+                return []
+            if frame < self.next:
+                self.restarts += 1
+            else:
+                self.jumps += 1
+            self._parts = {f: p for f, p in self._aside.items() if frame <= f < frame + self.keep}
+            self._aside.clear()
+            self.next = frame
+        else:
+            self._parts.setdefault(frame, {})[name] = part
         out = []
         while True:
             if self._complete(self.next, self._parts.get(self.next)):
                 out.append(self._parts.pop(self.next))
                 self.next += 1
-            elif len(self._parts) > self.keep:
+            elif sum(self._complete(f, p) for f, p in self._parts.items()) >= self.ahead:
                 self._parts.pop(self.next, None)
                 self.skipped += 1
-                self.next = min(self._parts)
+                self.next += 1
             else:
                 return out
 
@@ -188,7 +207,8 @@ def run(node: Node, args: argparse.Namespace) -> int:
 
     def get_config():
         return core.mode, {**core.config(), "late": late[0], "frames_skipped": assembler.skipped,
-                           "frame_restarts": assembler.restarts}
+                           "frame_restarts": assembler.restarts, "frame_jumps": assembler.jumps,
+                           "parts_out_of_window": assembler.out_of_window}
 
     def set_config(mode: str | None, params: dict) -> None:
         if mode is not None:

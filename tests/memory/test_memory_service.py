@@ -119,3 +119,53 @@ def test_memory_answers_every_frame_in_order_and_announces_each_gesture_end(tmp_
         if isinstance(m, Prototype):
             answer = next(a for _, a in heard[i:] if isinstance(a, MemoryAnswer))
             assert answer.prototypes > 0 and answer.frame + 13 - 4 == m.frame
+
+
+def _obs(frame: int, eye: str, seen: bool) -> TargetObservation:
+    return TargetObservation(t=frame / 30, frame=frame, eye=eye, seen=seen,
+                             centroid=(239.5, 239.5) if seen else None, target_flow=(0.0, 0.0))
+
+
+def _cmd(frame: int, joint: str) -> JointCommand:
+    return JointCommand(t=frame / 30, frame=frame, joint=joint, kind="position", value=0.0, mode="adaptive")
+
+
+def test_frames_are_handed_over_in_order_blank_ones_without_commands_and_far_parts_aside():
+    joints = ("pan", "tilt")
+    order = memory_service.InOrder(joints, keep=8, ahead=3)
+    handed: list[int] = []
+
+    def add(frame: int, name: str, part: object) -> None:
+        handed.extend(p["left"].frame for p in order.add(frame, name, part))  # type: ignore[union-attr]
+
+    for eye in ("left", "right"):
+        add(0, eye, _obs(0, eye, True))
+    add(1, "left", _obs(1, "left", False))
+    add(1, "right", _obs(1, "right", False))
+    assert handed == [], "frame 0 was seen: it waits for its commands, and frame 1 for frame 0"
+    for j in joints:
+        add(0, j, _cmd(0, j))
+    assert handed == [0, 1], "a blank frame needs no command"
+    order.with_commands = 2
+    for eye in ("left", "right"):
+        add(2, eye, _obs(2, eye, False))
+    assert handed == [0, 1], "unless it may end a gesture"
+    for j in joints:
+        add(2, j, _cmd(2, j))
+    assert handed == [0, 1, 2]
+    for far in (10**6, 10**6 + 1, 5):  # forged parts far away never complete: held aside
+        add(far + 100, "left", _obs(far + 100, "left", False))
+    assert order.next == 3 and order.out_of_window == 3
+    # Frame 3 loses a part; once 3 later frames are complete, it is skipped.
+    add(3, "left", _obs(3, "left", False))
+    for f in (4, 5, 6):
+        for eye in ("left", "right"):
+            add(f, eye, _obs(f, eye, False))
+    assert handed == [0, 1, 2, 4, 5, 6] and order.skipped == 1
+    # A restarted plant counts from 0 again: that frame completes aside, the order goes on from it.
+    handed.clear()
+    order = memory_service.InOrder(joints, keep=8, ahead=3)
+    for f in (100, 0):
+        for eye in ("left", "right"):
+            add(f, eye, _obs(f, eye, False))
+    assert handed == [100, 0] and order.restarts == 1
