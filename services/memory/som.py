@@ -208,6 +208,8 @@ class SensorimotorMap:
         self.unit_class = np.full((p.rows, p.cols), -1, int)  # -1: no class
         self._next_class = 0
         self._novelty = math.inf
+        self._classes_of: tuple[int, np.ndarray] | None = None  # pattern_classes, and of which version
+        self._version = 0  # bumped by whatever changes the map, its patterns or its classes
 
     # ---- learn --------------------------------------------------------------------
     @property
@@ -228,6 +230,7 @@ class SensorimotorMap:
         g = self.som.neighborhood(win, sigma) * eta
         w = self.som.get_weights()
         w += g[..., None] * (x - w)
+        self._version += 1
         self.updates += 1
         self.patterns = np.vstack([self.patterns, x])[-self.params.max_patterns:]
         self.extract_classes()
@@ -235,6 +238,7 @@ class SensorimotorMap:
     def remember(self, x: np.ndarray) -> None:
         """Keep ``x`` among the labelled patterns without moving the map (read-only learning)."""
         self.patterns = np.vstack([self.patterns, self._check(x)])[-self.params.max_patterns:]
+        self._version += 1
 
     def _check(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, float).ravel()
@@ -261,9 +265,14 @@ class SensorimotorMap:
         return self.som.distance_map(scaling="mean")
 
     def pattern_classes(self) -> np.ndarray:
-        """The class of each remembered pattern (-1: unassigned), through its winning unit."""
-        win = self.winners(self.patterns)
-        return self.unit_class[win[:, 0], win[:, 1]] if len(win) else np.zeros(0, int)
+        """The class of each remembered pattern (-1: unassigned), through its winning unit
+        (kept until the map, its patterns or its classes change: a recognition reads it)."""
+        key = self._version
+        if self._classes_of is None or self._classes_of[0] != key:
+            win = self.winners(self.patterns)
+            classes = self.unit_class[win[:, 0], win[:, 1]] if len(win) else np.zeros(0, int)
+            self._classes_of = (key, classes)
+        return self._classes_of[1]
 
     def extract_classes(self) -> None:
         """Re-read the emergent classes from the codebook (see the module docstring)."""
@@ -301,6 +310,7 @@ class SensorimotorMap:
                     nearest = np.argmin(((codebook_hit - codebook[u]) ** 2).sum(-1))
                     units[u] = units[hit[assigned][nearest]]
         self.unit_class = units.reshape(p.rows, p.cols)
+        self._version += 1
         self._novelty = self._threshold(win)
 
     def _errors(self, win: np.ndarray) -> np.ndarray:
@@ -359,5 +369,6 @@ class SensorimotorMap:
         self.som.get_weights()[...] = w
         self.patterns = np.asarray(state["patterns"], float).reshape(-1, self.length)
         self.unit_class = np.asarray(state["unit_class"], int)
+        self._version += 1
         self.updates, self._next_class = (int(v) for v in state["counters"])
         self._novelty = self._threshold(self.winners(self.patterns))
