@@ -184,7 +184,7 @@ def cmd_stability(args: argparse.Namespace) -> int:
     """Run the stability experiment's phases for each seed, with and without the memory,
     and write ``stability.json`` (per seed and arm: error in (c) / end of (a), the curve)."""
     from . import report
-    from .stability import PHASES_FILE, run_stability
+    from .stability import PHASES_FILE, figure, markdown, run_stability
 
     if args.seeds < 1:
         raise EscherError(f"--seeds must be at least 1, got {args.seeds}")
@@ -198,7 +198,9 @@ def cmd_stability(args: argparse.Namespace) -> int:
     (out / "stability.json").write_text(json.dumps(report.jsonable(
         {"phases": PHASES_FILE.read_text(), "quick": args.quick, "commit": _commit(), "seeds": results}),
         indent=1, allow_nan=False))
-    print(f"results: {out / 'stability.json'}")
+    (out / "stability.md").write_text(markdown(results, args.quick) + f"\n![{figure(results, out / 'stability_curve.png')}]"
+                                      "(stability_curve.png)\n")
+    print(f"results: {out / 'stability.md'}, {out / 'stability.json'}")
     return 0
 
 

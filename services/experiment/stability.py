@@ -105,7 +105,7 @@ def score_arm(a_end, c) -> dict[str, object]:
     """Error in (c) against the end of (a) (``a_end``: the same gestures as (c))."""
     end_a, ec = gesture_errors(a_end), gesture_errors(c)
     first_c = ec[: max(1, len(ec) // 3)]
-    return {"gestures_a_end": len(end_a), "gestures_c": len(ec), "rms_end_of_a": _rms(end_a), "rms_c": _rms(ec),
+    return {"curve_a_end": end_a,"gestures_a_end": len(end_a), "gestures_c": len(ec), "rms_end_of_a": _rms(end_a), "rms_c": _rms(ec),
             "c_over_end_of_a": _rms(ec) / _rms(end_a) if _rms(end_a) > 0 else math.nan,
             "first_third_of_c_over_end_of_a": _rms(first_c) / _rms(end_a) if _rms(end_a) > 0 else math.nan,
             "curve_c": ec}
@@ -120,3 +120,42 @@ def score_stability(out: Path, seed: int) -> dict:
         c = load(out / f"seed{seed}" / f"stability_{arm}_c" / "run.mcap")
         result[arm] = score_arm(a, c)
     return result
+
+
+def markdown(results: dict[str, dict], quick: bool) -> str:
+    """The experiment's table: per seed and arm, the error in (c) against the end of (a)."""
+    lines = ["## Long-term stability (§3.6, §4)" + (" (quick: indicative)" if quick else ""), "",
+             "Phases (`services/experiment/stability.yaml`): (a) the repertoire, its end a probe draw; (b) a "
+             "still target; (c) the probe draw again. Tracking error (RMS px, both eyes, each gesture's first "
+             f"{ACQUIRE_S} s left out). Goal: (c) / end of (a) ≤ 1.1 with the memory, ≥ 1.3 without.", "",
+             "| seed | arm | end of (a), px | (c), px | (c) / end of (a) | first third of (c) / end of (a) |",
+             "|---|---|---|---|---|---|"]
+    for seed, arms in results.items():
+        for arm, r in arms.items():
+            lines.append(f"| {seed} | {arm} | {r['rms_end_of_a']:.1f} | {r['rms_c']:.1f} | "
+                         f"{r['c_over_end_of_a']:.2f} | {r['first_third_of_c_over_end_of_a']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(results: dict[str, dict], path: Path) -> str:
+    """The learning curve: each gesture's error through the end of (a) and through (c)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 3.6), squeeze=False)
+    for ax, (seed, arms) in zip(axes[0], results.items(), strict=True):
+        for arm, colour in zip(ARMS, ("tab:red", "tab:blue"), strict=True):
+            r = arms[arm]
+            n = len(r["curve_a_end"])
+            ax.plot(range(n), r["curve_a_end"], color=colour, alpha=0.4, ls="--", label=f"end of (a), {arm}")
+            ax.plot(range(n + 1, n + 1 + len(r["curve_c"])), r["curve_c"], color=colour, label=f"(c), {arm}")
+        ax.set_title(f"seed {seed}: the same gestures before and after (b)")
+        ax.set_xlabel("gesture")
+        ax.set_ylabel("tracking error (RMS px)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path.name

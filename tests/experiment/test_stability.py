@@ -53,3 +53,13 @@ def test_the_score_is_the_error_in_c_over_the_end_of_a():
     assert r["c_over_end_of_a"] == pytest.approx(np.sqrt((400 + 100 + 100) / 3) / 10)
     assert r["first_third_of_c_over_end_of_a"] == pytest.approx(2.0)
     assert r["curve_c"] == pytest.approx([20.0, 10.0, 10.0])
+
+
+def test_the_table_and_the_curve_show_each_seed_and_arm(tmp_path):
+    from escher.services.experiment.stability import figure, markdown
+
+    r = score_arm(_data([10.0, 10.0, 10.0]), _data([20.0, 10.0, 10.0]))
+    results = {"0": {"memory": r, "none": r}, "1": {"memory": r, "none": r}}
+    text = markdown(results, quick=True)
+    assert text.count("| 1.41 |") == 4 and "quick: indicative" in text
+    assert (tmp_path / figure(results, tmp_path / "c.png")).stat().st_size > 5000
