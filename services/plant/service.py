@@ -202,9 +202,9 @@ def _run_clock(node: Node, args: argparse.Namespace, core: PlantCore, pubs: _Pub
     node.subscribe(keys.MEMORY_ANSWER, MemoryAnswer, on_memory)
     node.serve_config(get_config, set_config)
     node.ready()
-    if args.participants and not node.spin(lambda: len(barrier.joints) >= args.participants,
+    if args.participants and not node.spin(lambda: len(barrier.joints - {MEMORY}) >= args.participants,
                                            timeout=args.startup_timeout):
-        node.log.error("only %s of %d controllers came up", sorted(barrier.joints), args.participants)
+        node.log.error("only %s of %d controllers came up", sorted(barrier.joints - {MEMORY}), args.participants)
         return 1
     last = _last_frame(args, core)
     node.log.info("%s clock, %.0f Hz, delay %.0f ms, scenario %s (seed %d)", core.settings.clock,

@@ -210,3 +210,18 @@ def test_oracle_keeps_the_light_in_the_fovea_through_real_processes(router):
     assert [t.frame for t in truths] == list(range(150))
     ecc = np.degrees([[t.eyes[e].eccentricity for e in EYES] for t in truths[30:]])
     assert ecc.max() < 2.5, f"light left the fovea: max eccentricity {ecc.max():.2f} deg"
+
+
+def test_the_memory_is_no_controller_for_the_participants_the_plant_waits_for():
+    """`--participants N` counts joints' controllers: the memory's lockstep token (it is a
+    participant too) does not make a head with no controller start."""
+    net = MemoryBus()
+    peer = net.attach()
+    token = peer.token("escher/h/lockstep/memory/memory")
+    node = Node("plant", "h", net.attach())
+    try:
+        assert plant_service.run(node, plant_args(frames=5, participants=1, startup_timeout=0.3,
+                                                  stimulus="fixed_light")) == 1
+    finally:
+        token.undeclare()
+        node.close()
