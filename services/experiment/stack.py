@@ -105,6 +105,10 @@ def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: f
     path.write_text(yaml.safe_dump(stack, sort_keys=False))
     recording = run_dir / "run.mcap"
     recording.unlink(missing_ok=True)
+    # A launcher state left in the folder is stale (runs are one after the other, each to
+    # its end): in a copied report folder its pid may be another process's by now, and the
+    # launcher would refuse to start the stack as "already up".
+    shutil.rmtree(run_dir / "launcher", ignore_errors=True)
     env = {**os.environ, "ESCHER_STATE_DIR": str(run_dir / "launcher")}
     with open(run_dir / "stack.log", "w") as log:
         done = subprocess.run(

@@ -143,3 +143,24 @@ def test_only_memory_reruns_the_memory_runs_alone_and_plans_them(tmp_path, monke
     assert doc == json.loads(json.dumps(cli.plan_document([3, 4], quick=True, memory=True)))
     with pytest.raises(Exception, match="unknown runs"):
         cli.cmd_reproduce(argparse.Namespace(**{**vars(args), "only": ["memory_train"]}))
+
+
+def test_a_run_starts_even_where_a_stale_launcher_state_names_a_live_pid(tmp_path, monkeypatch):
+    """A copied report folder keeps each run's launcher state; its pid may belong to a live
+    process by now. Rerunning into it must not find the stack "already up"."""
+    from escher.services.experiment import stack as stack_mod
+
+    run_dir = tmp_path / "run"
+    stale = run_dir / "launcher" / "escher-h"
+    stale.mkdir(parents=True)
+    (stale / "launcher.pid").write_text(str(os.getpid()))  # a live pid
+    seen = {}
+
+    def fake_run(cmd, env, **kw):
+        seen["state"] = sorted(p.name for p in Path(env["ESCHER_STATE_DIR"]).glob("**/*"))
+        (run_dir / "run.mcap").write_bytes(b"x")
+        return subprocess.CompletedProcess(cmd, 0)
+
+    monkeypatch.setattr(stack_mod.subprocess, "run", fake_run)
+    stack_mod.launch("r", {"name": "escher-h", "services": {}}, "{}", run_dir)
+    assert seen["state"] == [], "the stale state was removed before the stack started"
