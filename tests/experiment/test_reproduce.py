@@ -54,12 +54,12 @@ def test_stack_has_one_process_per_service(tmp_path):
     assert stack["services"]["plant"]["depends_on"]["recorder"]["condition"] == "service_healthy"
 
 
-@pytest.mark.timeout(900)
+@pytest.mark.timeout(1800)  # about 5 min on a quiet machine; a loaded one takes three times that
 def test_reproduce_quick_end_to_end(tmp_path):
     # As the README's Quick start runs it: no --out, so into reports/<date> under the
     # current folder, a relative path (the services run in each stack file's folder).
     done = subprocess.run([sys.executable, "-m", "escher.cli", "reproduce", "--quick"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=900)
+                          capture_output=True, text=True, timeout=1750)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     (out,) = (tmp_path / "reports").glob("reproduce_*")
     metrics = json.loads((out / "metrics.json").read_text())
