@@ -74,12 +74,12 @@ def test_stack_has_one_process_per_service(tmp_path):
     assert stack["services"]["plant"]["depends_on"]["recorder"]["condition"] == "service_healthy"
 
 
-@pytest.mark.timeout(900)
+@pytest.mark.timeout(1800)  # about 5 min on a quiet machine; a loaded one takes three times that
 def test_reproduce_quick_end_to_end(tmp_path):
     # As the README's Quick start runs it: no --out, so into reports/<date> under the
     # current folder, a relative path (the services run in each stack file's folder).
     done = subprocess.run([sys.executable, "-m", "escher.cli", "reproduce", "--quick"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=900)
+                          capture_output=True, text=True, timeout=1750)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     (out,) = (tmp_path / "reports").glob("reproduce_*")
     metrics = json.loads((out / "metrics.json").read_text())
@@ -115,6 +115,10 @@ def test_reproduce_quick_end_to_end(tmp_path):
               for section, values in metrics["memory"]["summary"].items()}
     assert memory["categorisation"]["classes"] >= 2 and memory["categorisation"]["adjusted_rand_index"] > 0.5
     assert memory["imitation"]["reproductions"] >= 1
+    assert memory["recognition"]["gestures"] >= 8  # held-out gestures scored (quick)
+    assert "| Held-out gestures scored per seed |" in report and "| hidden kind |" in report
+    assert sum(sum(row.values()) for row in metrics["memory"]["confusion"].values()) == \
+        memory["recognition"]["gestures"]
     assert memory["imitation"]["correlation_prototype_median"] > 0.9
     assert math.isfinite(memory["stability_none"]["rms_px_median"])
     assert len(metrics["memory"]["per_seed"]) == 1
@@ -145,3 +149,44 @@ def test_analyze_of_the_committed_sample_is_repeatable():
     first, second = (json.loads(r.stdout) for r in runs)
     assert first == second
     assert first["frames"] == 90 and first["residual_deg"]["right"]["rms"] > 0
+
+
+def test_only_memory_reruns_the_memory_runs_alone_and_plans_them(tmp_path, monkeypatch):
+    """`escher reproduce --only memory` runs each seed's memory experiments and no gaze run,
+    and writes the whole plan (memory included) for `escher analyze`."""
+    import argparse
+
+    from escher.services.experiment import cli, memory_report, stack
+
+    ran = []
+    monkeypatch.setattr(memory_report, "run_memory_experiments", lambda out, seed, quick, port: ran.append(seed))
+    monkeypatch.setattr(stack, "execute", lambda *a, **k: pytest.fail("a gaze run was started"))
+    args = argparse.Namespace(seeds=2, seed0=3, quick=True, out=str(tmp_path), only=["memory"], no_memory=False,
+                              port=7447)
+    assert cli.cmd_reproduce(args) == 0
+    assert ran == [3, 4]
+    doc = json.loads((tmp_path / "plan.json").read_text())
+    assert doc == json.loads(json.dumps(cli.plan_document([3, 4], quick=True, memory=True)))
+    with pytest.raises(Exception, match="unknown runs"):
+        cli.cmd_reproduce(argparse.Namespace(**{**vars(args), "only": ["memory_train"]}))
+
+
+def test_a_run_starts_even_where_a_stale_launcher_state_names_a_live_pid(tmp_path, monkeypatch):
+    """A copied report folder keeps each run's launcher state; its pid may belong to a live
+    process by now. Rerunning into it must not find the stack "already up"."""
+    from escher.services.experiment import stack as stack_mod
+
+    run_dir = tmp_path / "run"
+    stale = run_dir / "launcher" / "escher-h"
+    stale.mkdir(parents=True)
+    (stale / "launcher.pid").write_text(str(os.getpid()))  # a live pid
+    seen = {}
+
+    def fake_run(cmd, env, **kw):
+        seen["state"] = sorted(p.name for p in Path(env["ESCHER_STATE_DIR"]).glob("**/*"))
+        (run_dir / "run.mcap").write_bytes(b"x")
+        return subprocess.CompletedProcess(cmd, 0)
+
+    monkeypatch.setattr(stack_mod.subprocess, "run", fake_run)
+    stack_mod.launch("r", {"name": "escher-h", "services": {}}, "{}", run_dir)
+    assert seen["state"] == [], "the stale state was removed before the stack started"
