@@ -17,6 +17,10 @@ from fault_support import HeadStack, Probe, load_series
 from escher.node import query_config
 
 LEARN_S = 10.0
+# The realtime test's restart delay. With 0.2 s a quick machine had the router back and
+# every client reconnected in about 0.3 s, so the watchdog (0.2 s) held only 3 frames; a
+# 1 s delay makes the outage long enough to be measured on any machine.
+REALTIME_BACKOFF_S = 1.0
 
 
 @pytest.mark.timeout(300)
@@ -66,6 +70,7 @@ def test_in_realtime_a_router_outage_costs_its_frames_and_the_head_resumes(stack
     reconnects and the head goes on learning with the weights it had. The recorder gets
     the outage's frames all the same, from the history the plant's publishers keep."""
     stack.clock = "realtime"
+    stack.backoff = REALTIME_BACKOFF_S
     stack.up()
     probe = Probe(stack.bus, stack.head)
     try:

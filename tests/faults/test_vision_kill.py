@@ -20,6 +20,13 @@ from escher.node import query_config
 
 LEARN_S = 10.0
 AFTER_S = 5.0
+# In realtime a joint is held once its newest command is older than the watchdog's 0.2 s
+# (6 frames); that command may be the answer to the outage's first frame or two, and may
+# itself land a few frames late on a loaded machine (seen: pan held from fault + 10).
+HELD_WITHIN = 6 + 2 + 4
+# The realtime test's restart delay: with 0.2 s a quick machine's outage (0.2 s plus a
+# 0.37 s Python start) is barely longer than the watchdog needs to hold every joint.
+REALTIME_BACKOFF_S = 0.6
 
 
 @pytest.mark.timeout(300)
@@ -80,6 +87,7 @@ def test_in_realtime_a_vision_outage_holds_every_joint_until_vision_is_back(stac
     until vision is back. (Realtime on a shared machine also drops frames of its own;
     only what the outage must do is asserted, and the count is reported.)"""
     stack.clock = "realtime"
+    stack.backoff = REALTIME_BACKOFF_S
     stack.up()
     probe = Probe(stack.bus, stack.head)
     try:
@@ -95,13 +103,13 @@ def test_in_realtime_a_vision_outage_holds_every_joint_until_vision_is_back(stac
     series = load_series(stack.recordings())
     fault, back = _longest_gap(series.observed["left"] & series.observed["right"])
     lost = back - fault
-    # A restart takes the launcher's 0.2 s backoff plus a Python start (0.47 s when quiet).
-    assert lost >= 10, f"the outage lasted {lost} frames only"
+    # A restart takes the launcher's backoff plus a Python start (0.37-0.47 s when quiet).
+    assert lost >= HELD_WITHIN + 5, f"the outage lasted {lost} frames only"
     assert series.truth[fault:back].mean() > 0.9, "the plant kept its clock through the outage"
     for joint in JOINTS:
         assert not series.commanded[joint][fault + 2:back].any(), joint
-        assert series.held[joint][fault + 9:back].all(), f"{joint} not held by the watchdog"
+        assert series.held[joint][fault + HELD_WITHIN:back].all(), f"{joint} not held by the watchdog"
         assert series.commanded[joint][back:].mean() > 0.8, f"{joint} answers again"
         assert series.held[joint][back + 9:].mean() < 0.5, f"{joint} released"
     print(f"realtime vision outage: {lost} frames ({lost / 30:.1f} s) without observations, "
-          f"every joint held from frame {fault + 7} to {back}")
+          f"every joint held by frame {fault + HELD_WITHIN}, until {back}")
