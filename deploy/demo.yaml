@@ -32,8 +32,6 @@ services:
              "--connect", "tcp/127.0.0.1:${ESCHER_PORT:-7447}"]
       interval: 1s
       retries: 30
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-demo}/alive/router
 
   demo-plant:
     <<: *service
@@ -41,29 +39,19 @@ services:
     restart: "no"
     depends_on:
       router: { condition: service_healthy }
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-demo}/alive/demo-plant
 
   controller-pan:
     <<: *service
     command: escher run demo-controller --joint pan
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-demo}/alive/demo-controller-pan
 
   controller-tilt:
     <<: *service
     command: escher run demo-controller --joint tilt
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-demo}/alive/demo-controller-tilt
 
   controller-vergence-left:
     <<: *service
     command: escher run demo-controller --joint vergence_left
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-demo}/alive/demo-controller-vergence_left
 
   controller-vergence-right:
     <<: *service
     command: escher run demo-controller --joint vergence_right
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-demo}/alive/demo-controller-vergence_right

@@ -33,8 +33,6 @@ services:
              "--connect", "tcp/127.0.0.1:${ESCHER_PORT:-7447}"]
       interval: 1s
       retries: 30
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/router
 
   plant:
     <<: *service
@@ -45,44 +43,30 @@ services:
       router: { condition: service_healthy }
       fel-pan: { condition: service_healthy }
       fel-tilt: { condition: service_healthy }
-      fel-vergence-left: { condition: service_healthy }
-      fel-vergence-right: { condition: service_healthy }
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/plant
+      fel-vergence_left: { condition: service_healthy }
+      fel-vergence_right: { condition: service_healthy }
 
   vision:
     <<: *service
     command: escher run vision
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/vision
 
   fel-pan:
     <<: *service
     command: escher run fel --joint pan --mode ${ESCHER_FEL_MODE:-adaptive}
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-pan
 
   fel-tilt:
     <<: *service
     command: escher run fel --joint tilt --mode ${ESCHER_FEL_MODE:-adaptive}
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-tilt
 
-  fel-vergence-left:
+  fel-vergence_left:
     <<: *service
     command: escher run fel --joint vergence_left --mode ${ESCHER_FEL_MODE:-adaptive}
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_left
 
-  fel-vergence-right:
+  fel-vergence_right:
     <<: *service
     command: escher run fel --joint vergence_right --mode ${ESCHER_FEL_MODE:-adaptive}
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_right
 
   recorder:
     <<: *service
     profiles: [record]
     command: escher run recorder -o ../recordings/head.mcap --max-seconds 300
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/recorder

@@ -43,8 +43,6 @@ services:
       escher router --zenoh-config ${ESCHER_SECRETS}/router.json5
       --listen tls/localhost:${ESCHER_PORT:-7447} --head ${ESCHER_HEAD:-head}
     restart: on-failure
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/router
 
   plant:
     <<: *service
@@ -54,8 +52,6 @@ services:
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/plant.json5
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/plant
 
   vision:
     <<: *service
@@ -63,8 +59,6 @@ services:
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/vision.json5
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/vision
 
   fel-pan:
     <<: *service
@@ -72,8 +66,6 @@ services:
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-pan.json5
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-pan
 
   fel-tilt:
     <<: *service
@@ -81,26 +73,20 @@ services:
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-tilt.json5
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-tilt
 
-  fel-vergence-left:
+  fel-vergence_left:
     <<: *service
     command: escher run fel --joint vergence_left --mode ${ESCHER_FEL_MODE:-adaptive}
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-vergence_left.json5
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_left
 
-  fel-vergence-right:
+  fel-vergence_right:
     <<: *service
     command: escher run fel --joint vergence_right --mode ${ESCHER_FEL_MODE:-adaptive}
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/fel-vergence_right.json5
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_right
 
   recorder:
     <<: *service
@@ -109,5 +95,3 @@ services:
     environment:
       <<: *env
       ESCHER_ZENOH_CONFIG: ${ESCHER_SECRETS}/recorder.json5
-    x-escher:
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/recorder

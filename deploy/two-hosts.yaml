@@ -52,7 +52,6 @@ services:
     restart: on-failure
     x-escher:
       host: robot
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/router
 
   plant:
     <<: *service
@@ -68,7 +67,6 @@ services:
       vision: { condition: service_healthy }
     x-escher:
       host: robot
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/plant
 
   vision:
     <<: *service
@@ -80,7 +78,6 @@ services:
       router: { condition: service_healthy }
     x-escher:
       host: robot
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/vision
 
   recorder:
     <<: *service
@@ -95,7 +92,6 @@ services:
       router: { condition: service_healthy }
     x-escher:
       host: robot
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/recorder
 
   fel-pan:
     <<: *controller
@@ -105,7 +101,6 @@ services:
     command: escher run fel --joint pan --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       host: workstation
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-pan
 
   fel-tilt:
     <<: *controller
@@ -115,9 +110,8 @@ services:
     command: escher run fel --joint tilt --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       host: workstation
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-tilt
 
-  fel-vergence-left:
+  fel-vergence_left:
     <<: *controller
     environment:
       <<: *environment
@@ -125,9 +119,8 @@ services:
     command: escher run fel --joint vergence_left --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       host: workstation
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_left
 
-  fel-vergence-right:
+  fel-vergence_right:
     <<: *controller
     environment:
       <<: *environment
@@ -135,7 +128,6 @@ services:
     command: escher run fel --joint vergence_right --mode ${ESCHER_FEL_MODE:-adaptive}
     x-escher:
       host: workstation
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/fel-vergence_right
 
   memory:
     <<: *controller
@@ -145,4 +137,3 @@ services:
     command: escher run memory
     x-escher:
       host: workstation
-      liveliness: escher/${ESCHER_HEAD:-head}/alive/memory

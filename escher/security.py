@@ -25,12 +25,13 @@ The access-control policy (:func:`acl`) is default-deny. A session is one of the
 identities only if its user name *and* its certificate's common name are that identity's
 (a certificate lent to another login gets nothing at all). Every identity may read:
 subscribe, query, watch liveliness anywhere, and receive what it asked for. What steers
-or freezes the head is each owner's alone: only ``plant`` puts on the plant's keys
-(cameras, joints, truth) and the clock, only ``vision`` on ``vision/**``, only ``memory``
-on ``memory/**`` (its prototypes are played by the controllers), only joint *j*'s
-controllers (``fel-j``, ``oracle-j``) on ``joint/j/**``; each service alone declares its
-``alive/<service>`` token, its lockstep token ``lockstep/<its joint>/<service>`` (the memory's
-``lockstep/memory/memory``) and its
+or freezes the head is each owner's alone, and the owners are what the registered service
+specs (:mod:`escher.spec`) declare: an identity puts only on its spec's outputs (the
+plant on the clock, its joints, truth and cameras; vision on ``vision/<eye>/target``;
+the memory on ``memory/...``; joint *j*'s controllers, ``fel-j`` and ``oracle-j``, on
+``joint/j/command`` and their diagnostics); each service alone declares its
+``alive/<service>`` token, its lockstep token ``lockstep/<its joint>/<service>`` if its
+spec makes it a participant (the memory's ``lockstep/memory/memory``) and its
 ``<service>/config`` and ``<service>/progress`` queryables (and replies on them); only
 ``operator`` queries a ``config/set`` key (changes of mode and parameters). An allow rule covers a key
 expression only if it includes it, so a put, token or reply on a wildcard (``escher/**``)
@@ -53,14 +54,23 @@ from pathlib import Path
 
 from escher.errors import ConfigError
 from escher.schemas import keys
-from escher.schemas.messages import JOINTS
+from escher.lockstep import participant_key
+from escher.spec import REGISTRY
 
-CONTROLLERS = {joint: (f"fel-{joint}", f"oracle-{joint}") for joint in JOINTS}
-SERVICES = ("plant", "vision", "memory", "recorder", "view", *[i for ids in CONTROLLERS.values() for i in ids])
 # Not services: the launcher (it watches liveliness for health) and an operator, for the
 # inspection tools (`escher topics`, `echo`, `health`, ...).
-IDENTITIES = (*SERVICES, "launcher", "operator")
+TOOLS = ("launcher", "operator")
 VALID_DAYS = 30
+
+
+def services() -> tuple[str, ...]:
+    """Every secured service identity (one per instance), from the registered specs."""
+    return tuple(REGISTRY.identities())
+
+
+def all_identities() -> tuple[str, ...]:
+    """Every identity a secure deployment has: the services', the launcher and the operator."""
+    return (*services(), *TOOLS)
 
 
 READS = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
@@ -69,26 +79,27 @@ EVERY_MESSAGE = ["put", "delete", "declare_subscriber", "query", "reply", "decla
 
 
 def writes(identity: str) -> list[str]:
-    """The keys ``identity`` may put on (``escher/<head>/...``, any head)."""
-    if identity == "plant":
-        return ["escher/*/plant/**", "escher/*/clock"]
-    if identity in ("vision", "memory"):
-        return [f"escher/*/{identity}/**"]
-    return [f"escher/*/joint/{joint}/**" for joint, ids in CONTROLLERS.items() if identity in ids]
+    """The keys ``identity`` may put on (``escher/<head>/...``, any head): its spec's outputs."""
+    if identity not in services():
+        return []
+    spec, instance = REGISTRY.owner(identity)
+    return [f"escher/*/{key}" for key in spec.writes(instance)]
 
 
 def tokens(identity: str) -> list[str]:
-    """The liveliness tokens ``identity`` may declare: its own, and its joint's lockstep one."""
-    if identity not in SERVICES:
+    """The liveliness tokens ``identity`` may declare: its own, and its lockstep one."""
+    if identity not in services():
         return []
+    spec, instance = REGISTRY.owner(identity)
+    joint = spec.lockstep_joint(instance)
     return [f"escher/*/{keys.alive(identity)}",
-            *[f"escher/*/lockstep/{joint}/{identity}" for joint, ids in CONTROLLERS.items()
-              if identity in ids],
-            *([f"escher/*/lockstep/memory/{identity}"] if identity == "memory" else [])]
+            *([f"escher/*/{participant_key(joint, identity)}"] if joint else [])]
 
 
-def acl(identities: tuple[str, ...] = IDENTITIES) -> dict[str, object]:
-    """The router's ``access_control`` block for these identities (see the module's doc)."""
+def acl(identities: tuple[str, ...] | None = None) -> dict[str, object]:
+    """The router's ``access_control`` block for these identities (default: every one;
+    see the module's doc)."""
+    identities = all_identities() if identities is None else identities
     rules: list[dict[str, object]] = [
         {"id": "read", "permission": "allow", "flows": ["ingress"], "messages": READS,
          "key_exprs": ["**", "**/@adv/**"]},
@@ -115,7 +126,7 @@ def acl(identities: tuple[str, ...] = IDENTITIES) -> dict[str, object]:
                   "serve": (["declare_queryable", "reply"],
                             [f"escher/*/{keys.config(identity)}", f"escher/*/{keys.config_set(identity)}",
                              f"escher/*/{keys.progress(identity)}"]
-                            if identity in SERVICES else [])}
+                            if identity in services() else [])}
         for name, (messages, key_exprs) in grants.items():
             if key_exprs:
                 rules.append({"id": f"{name}-{identity}", "permission": "allow", "flows": ["ingress"],
@@ -147,13 +158,14 @@ ROUTER = "router"  # the router's material (its key, the dictionary) in a placem
 ELSEWHERE = "elsewhere"  # the folder of identities placed on no host (operator, ...)
 
 
-def placement(stack_file: Path, identities: tuple[str, ...] = IDENTITIES) -> dict[str, list[str]]:
+def placement(stack_file: Path, identities: tuple[str, ...] | None = None) -> dict[str, list[str]]:
     """Which identities run on which host of a multi-host stack file: a service's identity is
     the ``<identity>.json5`` under ``${ESCHER_SECRETS}`` that it is given, and the host its
     ``x-escher.host``; the router's host holds the router's material (``"router"``). The
     launcher runs on every host."""
     from escher.launch.stack import StackError, load_stack
 
+    identities = all_identities() if identities is None else identities
     mark = "/@escher-secrets@/"
     try:
         stack = load_stack(stack_file, {**os.environ, "ESCHER_SECRETS": mark.rstrip("/")})
@@ -243,7 +255,7 @@ def git_work_tree(folder: Path) -> Path | None:
     return None
 
 
-def make(folder: Path, hosts: list[str], identities: tuple[str, ...] = IDENTITIES,
+def make(folder: Path, hosts: list[str], identities: tuple[str, ...] | None = None,
          listen: str | None = None, split: dict[str, list[str]] | None = None) -> Material:
     """Write a secure deployment's material into ``folder`` (which must not exist yet).
 
@@ -253,6 +265,7 @@ def make(folder: Path, hosts: list[str], identities: tuple[str, ...] = IDENTITIE
     (the router's host also the router's key and the dictionary); identities on no host go
     to ``folder/elsewhere``. Each folder is then copied to its host at the same path.
     """
+    identities = all_identities() if identities is None else identities
     try:
         from cryptography.hazmat.primitives import serialization
         from cryptography.hazmat.primitives.asymmetric import ec

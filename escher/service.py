@@ -1,13 +1,15 @@
 """Run one service as a process: parse its arguments, open the bus, spin, close.
 
-Every service module (listed in :data:`escher.services.SERVICES`) provides::
+Every registered service (:mod:`escher.spec`) names a module that provides::
 
     def add_arguments(parser: argparse.ArgumentParser) -> None   # its own flags
     def run(node: Node, args: argparse.Namespace) -> int          # wire the core, spin
     def check_arguments(args: argparse.Namespace) -> None         # optional: ConfigError = exit 2
 
-and gets the common flags below. ``run`` returns the exit code; the runner always
-closes the node (withdrawing its liveliness token) on the way out, on SIGTERM too.
+and gets the common flags below. The node's name is the spec's identity for the instance
+the flags choose (``--joint`` or ``--eye``), or its name flag's (a recorder's ``--name``). ``run`` returns the exit code; the
+runner always closes the node (withdrawing its liveliness token) on the way out, on
+SIGTERM too.
 """
 
 from __future__ import annotations
@@ -23,15 +25,13 @@ from escher.bus import ZenohBus
 from escher.errors import ConfigError, EscherError
 from escher.node import Node, install_signal_handlers
 from escher.schemas import keys
+from escher.spec import INSTANCES, REGISTRY, ServiceSpec
 from escher.zconf import ZenohSettings
-
-DEFAULT_HEAD = "head"
-
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     env = os.environ
     group = parser.add_argument_group("bus")
-    group.add_argument("--head", default=env.get("ESCHER_HEAD", DEFAULT_HEAD),
+    group.add_argument("--head", default=env.get("ESCHER_HEAD", keys.DEFAULT_HEAD),
                        help="head name: keys live under escher/<head>/ (env ESCHER_HEAD)")
     group.add_argument("--connect", action="append", metavar="ENDPOINT",
                        help="Zenoh endpoint to connect to, repeatable (env ESCHER_CONNECT; "
@@ -57,12 +57,24 @@ def settings_from_args(args: argparse.Namespace, **overrides: object) -> ZenohSe
     )
 
 
-def load(name: str) -> ModuleType:
-    from escher.services import SERVICES
+def runnable() -> list[str]:
+    """The names ``escher run`` accepts: every registered service with a module."""
+    return [spec.name for spec in REGISTRY if spec.module]
 
-    if name not in SERVICES:
-        raise ConfigError(f"unknown service {name!r}; expected one of {sorted(SERVICES)}")
-    return importlib.import_module(SERVICES[name])
+
+def load(name: str) -> ModuleType:
+    spec = REGISTRY.get(name)
+    if spec.module is None:
+        raise ConfigError(f"{name!r} is not started by `escher run`; expected one of {runnable()}")
+    return importlib.import_module(spec.module)
+
+
+def identity(spec: ServiceSpec, args: argparse.Namespace) -> str:
+    """The node's name: the spec's for the instance the flags choose (or its name flag's)."""
+    if spec.name_flag and getattr(args, spec.name_flag.lstrip("-").replace("-", "_"), None):
+        return str(getattr(args, spec.name_flag.lstrip("-").replace("-", "_")))
+    value = getattr(args, spec.per, None) if spec.per else None
+    return spec.identity(value if spec.per and value in INSTANCES[spec.per] else None)
 
 
 def build_parser(name: str, module: ModuleType) -> argparse.ArgumentParser:
@@ -87,7 +99,7 @@ def main(name: str, argv: list[str]) -> int:
     except (ConfigError, ValueError) as exc:
         print(f"escher run {name}: {exc}", file=sys.stderr)
         return 2
-    service = module.service_name(args) if hasattr(module, "service_name") else name
+    service = identity(REGISTRY.get(name), args)
     node = Node(service, args.head, bus)
     install_signal_handlers(node)
     try:

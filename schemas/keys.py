@@ -25,6 +25,7 @@ from escher.schemas.messages import (
 )
 
 ROOT = "escher"
+DEFAULT_HEAD = "head"  # a node's head when neither --head nor ESCHER_HEAD names one
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 CLOCK = "clock"

@@ -21,6 +21,8 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_valid
                       model_validator)
 
 from escher.errors import StackError
+from escher.schemas import keys
+from escher.spec import flag_value, process_identity
 from escher.launch.graph import start_order
 from escher.launch.interpolate import UnsetVariableWarning, interpolate_tree, read_env_file
 
@@ -302,6 +304,24 @@ def _normalise_service(name: str, raw: object) -> dict[str, Any]:
     return {"name": name, **data}
 
 
+def _with_default_health(service: Service, env: Mapping[str, str]) -> Service:
+    """A service that runs an escher node is healthy when its liveliness token
+    ``escher/<head>/alive/<identity>`` is present, unless its ``x-escher.liveliness`` says
+    otherwise: the identity is the one its registered spec gives the command
+    (:func:`escher.spec.process_identity`), the head its ``--head`` flag's, else its
+    environment's ``ESCHER_HEAD``, else ``head``. As a declared one, this token takes
+    precedence over a ``healthcheck`` (which a stack file keeps for Compose)."""
+    if service.x.liveliness is not None:
+        return service
+    identity = process_identity(service.command)
+    if identity is None:
+        return service
+    head = (flag_value(service.command, "--head") or service.environment.get("ESCHER_HEAD")
+            or env.get("ESCHER_HEAD") or keys.DEFAULT_HEAD)
+    x = service.x.model_copy(update={"liveliness": f"{keys.ROOT}/{head}/{keys.alive(identity)}"})
+    return service.model_copy(update={"x": x})
+
+
 def _argv(value: object, service: str, key: str) -> list[str]:
     if value is None:
         return []
@@ -377,7 +397,8 @@ def load_stack(path: str | Path, environ: Mapping[str, str] | None = None,
             raise StackError(f"{path}: service name {str(name)[:60]!r} is not valid: letters, digits, "
                              "'.', '_' and '-', starting with a letter or digit (it names a log file)")
         try:
-            services[str(name)] = Service.model_validate(_normalise_service(str(name), body))
+            services[str(name)] = _with_default_health(
+                Service.model_validate(_normalise_service(str(name), body)), env)
         except ValidationError as exc:
             raise StackError(f"{path}: {_describe(exc, str(name))}") from exc
     try:

@@ -19,10 +19,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--joint", required=True, choices=JOINTS)
 
 
-def service_name(args: argparse.Namespace) -> str:
-    return f"demo-controller-{args.joint}"
-
-
 def run(node: Node, args: argparse.Namespace) -> int:
     params = {"gain": 1.0}
     command = node.publisher(keys.command(args.joint), JointCommand)

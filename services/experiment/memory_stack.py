@@ -26,8 +26,7 @@ def compose_memory(mr: MemoryRun, run_dir: Path, port: int, head: str, checkpoin
         return stack
     services = stack["services"]
     vision = services["vision"]
-    services["memory"] = {**vision, "command": memory_command(mr, checkpoints / STATE),
-                          "x-escher": {"liveliness": f"escher/{head}/alive/memory"}}
+    services["memory"] = {**vision, "command": memory_command(mr, checkpoints / STATE)}
     services["plant"]["depends_on"]["memory"] = {"condition": "service_healthy"}
     return stack
 

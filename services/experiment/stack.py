@@ -24,6 +24,7 @@ import yaml
 from escher.errors import EscherError
 from escher.schemas.messages import JOINTS
 from escher.services.optics.description import resolve_head
+from escher.spec import REGISTRY
 
 from .plan import Run, joint_seed
 
@@ -64,8 +65,9 @@ def _fel_command(run: Run, joint: str, checkpoint: Path, fps: float, head_flag: 
             f" --seed {joint_seed(run.scenario.seed, joint)} --checkpoint {checkpoint}{schedule}{learner}")
 
 
-def service_name(joint: str) -> str:
-    return "ctl-" + joint.replace("_", "-")
+def controller_name(run: Run, joint: str) -> str:
+    """The process that controls ``joint`` in ``run``: its spec's identity (``fel-tilt``)."""
+    return REGISTRY.get(run.joints[joint].kind).identity(joint)
 
 
 def compose(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path, fps: float = 30.0) -> dict:
@@ -75,31 +77,28 @@ def compose(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path, fp
     endpoint = f"tcp/127.0.0.1:{port}"
     env = {"ESCHER_CONNECT": endpoint, "ESCHER_HEAD": head, "ESCHER_LOG_LEVEL": "WARNING"}
 
-    def service(command: str, token: str, **extra: object) -> dict:
+    def service(command: str, **extra: object) -> dict:
+        # (healthy when its alive/<identity> token is present: the launcher's default)
         body = {"command": command, "environment": env, "restart": "no",
-                "depends_on": {"router": {"condition": "service_healthy"}},
-                "x-escher": {"liveliness": f"escher/{head}/alive/{token}"}}
+                "depends_on": {"router": {"condition": "service_healthy"}}}
         body.update(extra)
         return body
 
     heads = _head_flags(run, run_dir)
     controllers = {}
     for joint in JOINTS:
-        token = f"oracle-{joint}" if run.joints[joint].kind == "oracle" else f"fel-{joint}"
-        controllers[service_name(joint)] = service(
-            _fel_command(run, joint, checkpoints / f"fel-{joint}.npz", fps, heads["oracle"]), token)
+        controllers[controller_name(run, joint)] = service(
+            _fel_command(run, joint, checkpoints / f"fel-{joint}.npz", fps, heads["oracle"]))
     keys = " ".join(f"escher/{head}/{k}" for k in RECORDED)
     services = {
         "router": {"command": f"escher router --listen {endpoint} --head {head}",
-                   "environment": {"ESCHER_LOG_LEVEL": "WARNING"}, "restart": "no",
-                   "x-escher": {"liveliness": f"escher/{head}/alive/router"}},
-        "recorder": service(f"escher run recorder -o {run_dir / 'run.mcap'} --keys {keys}", "recorder"),
-        "vision": service(f"escher run vision{heads['vision']}", "vision"),
+                   "environment": {"ESCHER_LOG_LEVEL": "WARNING"}, "restart": "no"},
+        "recorder": service(f"escher run recorder -o {run_dir / 'run.mcap'} --keys {keys}"),
+        "vision": service(f"escher run vision{heads['vision']}"),
         **controllers,
         "plant": service(
             f"escher run plant --scenario {run_dir / 'scenario.json'} --duration {run.duration_s}"
             f" --participants 4 --answer-timeout 5{heads['plant']}",
-            "plant",
             depends_on={name: {"condition": "service_healthy"}
                         for name in ("router", "recorder", "vision", *controllers)},
         ),

@@ -12,7 +12,6 @@ it learned (delete the checkpoint to start from scratch); the config reply's
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
@@ -22,12 +21,14 @@ from escher.errors import ConfigError
 from escher.lockstep import declare_participant
 from escher.node import Node
 from escher.schemas import keys
+from escher.spec import state_dir
 from escher.schemas.messages import (
     JOINTS, FelDiagnostics, JointCommand, JointState, Prototype, TargetObservation,
 )
 
 from .core import LEARNERS, MODES, CheckpointError, FelController, FelParams, Step
 from .signals import FrameGather
+from .spec import SPEC
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -68,10 +69,6 @@ def _schedule(text: str) -> list[tuple[int, str]]:
     return changes
 
 
-def service_name(args: argparse.Namespace) -> str:
-    return f"fel-{args.joint}"
-
-
 def params_from_args(args: argparse.Namespace) -> FelParams:
     values: dict[str, object] = {"joint": args.joint, "control": args.control, "seed": args.seed}
     for name in ("gain", "learning_rate", "hidden", "weight_decay", "delay_frames", "efference_copy",
@@ -89,8 +86,7 @@ def checkpoint_path(args: argparse.Namespace, head: str) -> Path | None:
         return None
     if args.checkpoint:
         return Path(args.checkpoint)
-    root = Path(os.environ.get("ESCHER_STATE_DIR", ".escher"))
-    return root / "checkpoints" / head / f"fel-{args.joint}.npz"
+    return state_dir() / str(SPEC.state_file(head, args.joint))
 
 
 def run(node: Node, args: argparse.Namespace) -> int:

@@ -29,12 +29,12 @@ on shutdown, and restored on start (delete the file to start from scratch).
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 from escher.lockstep import MEMORY, declare_participant
 from escher.node import Node
 from escher.schemas import keys
+from escher.spec import state_dir
 from escher.schemas.messages import (
     EYES, JOINTS, Category, JointCommand, MemoryAnswer, Prototype, TargetObservation,
 )
@@ -42,6 +42,7 @@ from escher.schemas.messages import (
 from .core import MODES, MemoryCore, MemoryParams
 from .pattern import FrameSample
 from .som import SomParams
+from .spec import SPEC
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -72,7 +73,7 @@ def state_path(args: argparse.Namespace, head: str) -> Path | None:
         return None
     if args.state:
         return Path(args.state)
-    return Path(os.environ.get("ESCHER_STATE_DIR", ".escher")) / "memory" / head / "memory.npz"
+    return state_dir() / str(SPEC.state_file(head))
 
 
 class InOrder:

@@ -142,10 +142,6 @@ def _lead_frames(text: str) -> float:
     return value
 
 
-def service_name(args: argparse.Namespace) -> str:
-    return f"oracle-{args.joint}"
-
-
 def core_from_args(args: argparse.Namespace) -> OracleJoint:
     """The core the flags describe; ConfigError (one line) for a combination they refuse."""
     head = load_head(args.head_file) if args.head_file else None

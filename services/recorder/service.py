@@ -86,10 +86,6 @@ def add_arguments(parser: argparse.ArgumentParser, *, keys_flag: bool = True) ->
     parser.add_argument("--name", default="recorder", help="service name (default recorder)")
 
 
-def service_name(args: argparse.Namespace) -> str:
-    return args.name
-
-
 def settings_from_args(args: argparse.Namespace) -> RecorderSettings:
     keys = tuple(args.keys or ("escher/**",))
     for expr in keys:

@@ -56,10 +56,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"initial parameter, repeatable; known: {', '.join(VisionConfig.model_fields)}")
 
 
-def service_name(args: argparse.Namespace) -> str:
-    return "vision" if args.eye == "both" else f"vision-{args.eye}"
-
-
 def parse_settings(items: list[str]) -> dict[str, Scalar]:
     """``KEY=VALUE`` strings to parameters (values read as JSON when they parse, else text)."""
     out: dict[str, Scalar] = {}

@@ -113,11 +113,11 @@ def test_escher_certs_writes_v3_certificates_and_private_secrets(tmp_path: Path)
     assert {"localhost", "robot.lan"} <= set(san.get_values_for_type(x509.DNSName))
     assert "10.1.2.3" in {str(a) for a in san.get_values_for_type(x509.IPAddress)}
     secret = [*out.glob("*-key.pem"), out / "users.txt", *out.glob("*.json5")]
-    assert len(secret) == 2 * len(security.IDENTITIES) + 3  # + router key, router config, users
+    assert len(secret) == 2 * len(security.all_identities()) + 3  # + router key, router config, users
     for path in secret:
         assert stat.S_IMODE(path.stat().st_mode) == 0o600, path.name
     users = dict(line.split(":", 1) for line in (out / "users.txt").read_text().splitlines())
-    assert set(users) == set(security.IDENTITIES)
+    assert set(users) == set(security.all_identities())
     assert len(set(users.values())) == len(users)  # one password each
     again = subprocess.run(escher_command("certs", str(out)), capture_output=True, text=True)
     assert again.returncode == 2
@@ -146,7 +146,7 @@ def test_escher_certs_split_gives_each_host_only_its_own_secrets(tmp_path: Path)
                    "launcher"}
     assert {p.name for p in out.iterdir()} == {"robot", "workstation", "elsewhere"}
     for host, own in (("robot", robot), ("workstation", workstation),
-                      ("elsewhere", set(security.IDENTITIES) - robot - workstation | {"launcher"})):
+                      ("elsewhere", set(security.all_identities()) - robot - workstation | {"launcher"})):
         folder = out / host
         held = {p.name[: -len("-key.pem")] for p in folder.glob("*-key.pem")}
         assert held == own - ({"launcher"} if host == "elsewhere" else set()), (host, held)
@@ -170,7 +170,7 @@ def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() 
     policy = security.acl()
     assert policy["default_permission"] == "deny"
     subjects = {s["id"]: s for s in policy["subjects"]}
-    assert set(subjects) == set(security.IDENTITIES)
+    assert set(subjects) == set(security.all_identities())
     for identity, subject in subjects.items():  # both the login and the certificate
         assert subject["usernames"] == [identity] and subject["cert_common_names"] == [identity]
     rules = {r["id"]: r for r in policy["rules"]}

@@ -30,16 +30,16 @@ def test_plan_is_deterministic_and_complete():
 def test_each_controller_has_its_own_seed_and_the_probe_turns_learning_off(tmp_path):
     runs = {r.name: r for r in plan(0)}
     stack = compose(runs["saccades"], tmp_path, 7447, "h", tmp_path / "ck")
-    commands = {name: stack["services"][name]["command"] for name in stack["services"] if name.startswith("ctl-")}
+    commands = {name: stack["services"][name]["command"] for name in stack["services"] if name.startswith(("fel-", "oracle-"))}
     seeds = {name: cmd.split("--seed ")[1].split()[0] for name, cmd in commands.items()}
     assert len(set(seeds.values())) == 4, seeds
     frame = int(runs["saccades"].probe_from_s * 30)
-    assert f"--schedule fixed@{frame}" in commands["ctl-vergence-right"]
-    assert "--schedule" not in commands["ctl-vergence-left"]  # the linear reference eye
+    assert f"--schedule fixed@{frame}" in commands["fel-vergence_right"]
+    assert "--schedule" not in commands["fel-vergence_left"]  # the linear reference eye
     assert runs["table_panon_neural"].resume_from == "coordination"
     assert runs["table_panon_neural_scratch"].resume_from is None
     oracle = compose(runs["predictive_pendulum"], tmp_path, 7447, "h", tmp_path / "ck")
-    assert "--predict acceleration" in oracle["services"]["ctl-pan"]["command"]
+    assert "--predict acceleration" in oracle["services"]["oracle-pan"]["command"]
 
 
 def test_every_learned_run_is_made_with_both_learners_and_resumes_its_own(tmp_path):
@@ -55,7 +55,7 @@ def test_every_learned_run_is_made_with_both_learners_and_resumes_its_own(tmp_pa
         for learner, run in (("paper", paper), ("radial", radial)):
             stack = compose(run, tmp_path, 7447, "h", tmp_path / "ck")
             fel = [body["command"] for svc, body in stack["services"].items()
-                   if svc.startswith("ctl-") and "run fel" in body["command"]]
+                   if svc.startswith("fel-") and "run fel" in body["command"]]
             # The paper's runs keep the commands they always had (the default learner).
             assert fel and all(("--learner radial" in c) == (learner == "radial") for c in fel), fel
     assert not any(r.name.startswith("radial_") for r in runs.values()
@@ -67,10 +67,10 @@ def test_stack_has_one_process_per_service(tmp_path):
     stack = compose(run, tmp_path, 7447, "h", tmp_path / "ck")
     relative = compose(run, Path(os.path.relpath(tmp_path)), 7447, "h", Path(os.path.relpath(tmp_path / "ck")))
     assert relative == stack, "paths in a stack file are absolute"
-    assert set(stack["services"]) == {"router", "recorder", "vision", "plant", "ctl-pan", "ctl-tilt",
-                                      "ctl-vergence-left", "ctl-vergence-right"}
-    assert "--schedule adaptive@" in stack["services"]["ctl-pan"]["command"]
-    assert "--mode held" in stack["services"]["ctl-pan"]["command"]
+    assert set(stack["services"]) == {"router", "recorder", "vision", "plant", "fel-pan", "fel-tilt",
+                                      "fel-vergence_left", "fel-vergence_right"}
+    assert "--schedule adaptive@" in stack["services"]["fel-pan"]["command"]
+    assert "--mode held" in stack["services"]["fel-pan"]["command"]
     assert stack["services"]["plant"]["depends_on"]["recorder"]["condition"] == "service_healthy"
 
 

@@ -32,14 +32,14 @@ def test_the_head_goes_to_plant_vision_and_oracles_and_the_datasheet_to_vision_o
     stack = commands(compose(run, tmp_path, 7447, "h", tmp_path / "ck"))
     flag = f"--head-file {tmp_path.resolve() / 'head.json'}"
     assert flag in stack["plant"] and flag in stack["vision"]
-    assert all(flag in stack[f"ctl-{j}"] for j in ("pan", "tilt", "vergence-left", "vergence-right"))
+    assert all(flag in stack[f"oracle-{j}"] for j in ("pan", "tilt", "vergence_left", "vergence_right"))
     files = head_files(run)
     assert set(files) == {"head.json"}
     assert HeadDescription.model_validate_json(files["head.json"]) == load_head(wide)
 
     run = run.model_copy(update={"datasheet": off})
     stack = commands(compose(run, tmp_path, 7447, "h", tmp_path / "ck"))
-    assert flag in stack["plant"] and flag in stack["ctl-pan"] and flag not in stack["vision"]
+    assert flag in stack["plant"] and flag in stack["oracle-pan"] and flag not in stack["vision"]
     assert f"--head-file {tmp_path.resolve() / 'datasheet.json'}" in stack["vision"]
     assert HeadDescription.model_validate_json(head_files(run)["datasheet.json"]) == off
     # A plan that names them dumps them, and reads back the same (analyze reads plan.json).
@@ -53,4 +53,4 @@ def test_fel_controllers_never_get_the_head(tmp_path):
         update={"head": str(HEADS / "small_fast.yaml")})})
     stack = commands(compose(run, tmp_path, 7447, "h", tmp_path / "ck"))
     assert "--head-file" in stack["plant"]
-    assert not any("--head-file" in c for name, c in stack.items() if name.startswith("ctl-"))
+    assert not any("--head-file" in c for name, c in stack.items() if name.startswith(("fel-", "oracle-")))

@@ -42,7 +42,8 @@ from escher.services.experiment.plan import ADAPTIVE, HELD, Run
 from escher.services.experiment.score import (
     FOVEA_DEG,  # the scorer's acquisition criterion
 )
-from escher.services.experiment.stack import compose, service_name
+from escher.services.experiment.stack import compose
+from escher.spec import REGISTRY
 from escher.services.plant.stimuli import Scenario, SmoothLight
 from escher.services.recorder.read import Report, read_messages
 from escher_support import free_port
@@ -52,7 +53,7 @@ from escher.zconf import ZenohSettings
 from escher.launch.state import StatePaths
 from escher.node import query_config
 
-CONTROLLERS = {joint: service_name(joint) for joint in JOINTS}  # joint -> stack service name
+CONTROLLERS = {joint: REGISTRY.get("fel").identity(joint) for joint in JOINTS}  # joint -> stack service name
 
 
 def wait_until(condition: Callable[[], object], timeout: float, what: str, poll: float = 0.05) -> object:

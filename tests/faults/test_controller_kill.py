@@ -63,10 +63,10 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
         for attempt, keep_checkpoint in enumerate((True, False), start=1):
             assert stack.checkpoint("tilt").is_file(), "the controller checkpoints while it runs"
             seen = len(probe.commands["tilt"])
-            stack.kill("ctl-tilt")
+            stack.kill("fel-tilt")
             if not keep_checkpoint:
                 stack.checkpoint("tilt").unlink()  # dead, so it cannot write it again
-            stack.restarted("ctl-tilt", attempt)
+            stack.restarted("fel-tilt", attempt)
             restored.append(query_config(stack.bus, stack.head, "fel-tilt").params["restored_updates"])
             probe.wait(lambda p, seen=seen: len(p.commands["tilt"]) > seen and
                        p.commands["tilt"][-1] > p.commands["tilt"][seen - 1] + 2, 120,
@@ -78,7 +78,7 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
     finally:
         probe.close()
         stack.down()
-    log = stack.log("ctl-tilt")
+    log = stack.log("fel-tilt")
     series = load_series(stack.recordings())
     gaps = outages(series.commanded["tilt"])
     assert len(gaps) == 2, f"two outages of tilt's commands, found {gaps}"
@@ -104,7 +104,7 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
             assert series.commanded[joint][fault - 150:end].all(), joint
     # (b) The launcher restarted it, twice (the restarts counted in ps), and nothing else.
     assert {name: row["restarts"] for name, row in ps.items()} == \
-        {name: 2 * (name == "ctl-tilt") for name in ps}
+        {name: 2 * (name == "fel-tilt") for name in ps}
     # (c) The first restart restored the checkpoint, the second started afresh: its log
     # and config reply say so, and so does its first frame back (restored: the network
     # dominates at once, as before the fault; fresh: the reflex does).

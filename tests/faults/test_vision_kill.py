@@ -47,7 +47,7 @@ def test_a_killed_vision_is_restarted_and_the_loop_resumes(stack: HeadStack):
     finally:
         probe.close()
         stack.down()
-    assert all(ps[name]["restarts"] == 0 for name in ps if name.startswith("ctl-")), ps
+    assert all(ps[name]["restarts"] == 0 for name in ps if name.startswith(("fel-", "oracle-"))), ps
     series = load_series(stack.recordings())
     gaps = outages(series.observed["left"] & series.observed["right"])  # (vision may die between eyes)
     assert len(gaps) == 1, gaps

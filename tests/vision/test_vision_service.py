@@ -14,10 +14,12 @@ import pytest
 from escher.schemas import codec, keys
 from escher.schemas.messages import ConfigRequest, Frame, TargetObservation
 from escher.services.vision import service
+from escher.services.vision.spec import SPEC
 from escher.services.vision.scenes import Scene, light, rest_joints
 
 from escher.bus import MemoryBus
 from escher.node import Node, query_config
+from escher.service import identity
 
 HEAD = "vt"
 
@@ -130,7 +132,8 @@ def test_bounded_run_stops_after_n_frames(scene: Scene):
     parser = argparse.ArgumentParser()
     service.add_arguments(parser)
     args = parser.parse_args(["--eye", "left", "--frames", "2"])
-    assert service.service_name(args) == "vision-left"
+    assert identity(SPEC, args) == "vision-left"
+    assert identity(SPEC, parser.parse_args([])) == "vision"  # both eyes: one process
     result: list[int] = []
     thread = threading.Thread(target=lambda: result.append(service.run(node, args)), daemon=True)
     thread.start()
