@@ -40,18 +40,18 @@ services:
     depends_on:
       router: { condition: service_healthy }
 
-  controller-pan:
+  demo-controller-pan:
     <<: *service
     command: escher run demo-controller --joint pan
 
-  controller-tilt:
+  demo-controller-tilt:
     <<: *service
     command: escher run demo-controller --joint tilt
 
-  controller-vergence-left:
+  demo-controller-vergence_left:
     <<: *service
     command: escher run demo-controller --joint vergence_left
 
-  controller-vergence-right:
+  demo-controller-vergence_right:
     <<: *service
     command: escher run demo-controller --joint vergence_right

@@ -253,6 +253,19 @@ def _checked(obj: object, where: str) -> ServiceSpec:
 REGISTRY = Registry()
 
 
+def service_table(registry: Registry = REGISTRY) -> str:
+    """The Markdown table of the registered services (docs/ARCHITECTURE.md holds it)."""
+    lines = ["| service | process | reads | publishes | lockstep | state |", "|---|---|---|---|---|---|"]
+    for spec in registry:
+        process = spec.name if spec.per is None else (
+            f"{spec.name}-<{spec.per}>" + (f" or {spec.name}" if spec.whole else ""))
+        keys_of = lambda ports: ", ".join(f"`{p.key}`" + ("" if p.every else " (newest)") for p in ports) or "—"  # noqa: E731
+        lock = {None: "—", "joint": "its joint", "memory": "as the memory"}[spec.lockstep]
+        state = f"`{spec.state}`" if spec.state else "—"
+        lines.append(f"| {spec.name} | `{process}` | {keys_of(spec.inputs)} | {keys_of(spec.outputs)} | {lock} | {state} |")
+    return "\n".join(lines)
+
+
 def key_table(registry: Registry = REGISTRY) -> str:
     """The Markdown table of every declared output key: who publishes it, its schema, and
     who reads it (docs/ARCHITECTURE.md holds this table; a test keeps it current)."""
@@ -282,3 +295,15 @@ def _overlaps(a: str, b: str) -> bool:
         n = min(len(head_a), len(head_b))
         return all(x == y or "*" in (x, y) for x, y in zip(head_a[:n], head_b[:n], strict=True))
     return len(pa) == len(pb) and all(x == y or "*" in (x, y) for x, y in zip(pa, pb, strict=True))
+
+
+def generated_docs(registry: Registry = REGISTRY) -> dict[str, str]:
+    """The generated blocks of docs/ARCHITECTURE.md, by marker name."""
+    return {"services": service_table(registry), "keys": key_table(registry)}
+
+
+if __name__ == "__main__":  # python -m escher.spec: the tables, to paste into the docs
+    from escher.spec import generated_docs as _generated  # (the registry's own classes, not __main__'s)
+
+    for marker, table in _generated().items():
+        print(f"<!-- generated: {marker} (python -m escher.spec) -->\n{table}\n<!-- end: {marker} -->\n")

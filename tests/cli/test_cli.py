@@ -81,7 +81,7 @@ def test_inspection_tools_on_the_default_stack(live_head):
     ps = escher("ps", stack, "--json", env=env)
     states = {row["name"]: row["state"] for row in json.loads(ps.stdout)["services"]}
     assert set(states) >= {"router", "plant", "vision", "fel-pan", "fel-tilt",
-                           "fel-vergence-left", "fel-vergence-right"}
+                           "fel-vergence_left", "fel-vergence_right"}
     assert all(state in ("running", "healthy") for state in states.values()), states
 
     topics = escher("topics", "--window", "1", env=env)

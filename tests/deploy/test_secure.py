@@ -181,25 +181,31 @@ def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() 
                 if rules[r]["permission"] == "allow" and message in rules[r]["messages"]
                 and rules[r]["flows"] == ["ingress"] and rules[r]["id"] not in ("read",)}
 
-    assert allowed("fel-pan", "put") == {"escher/*/joint/pan/**"}
-    assert allowed("oracle-pan", "put") == {"escher/*/joint/pan/**"}
-    assert allowed("plant", "put") == {"escher/*/plant/**", "escher/*/clock"}
-    assert allowed("memory", "put") == {"escher/*/memory/**"}
-    assert allowed("vision", "put") == {"escher/*/vision/**"}
+    # Each puts on its spec's outputs alone (escher.spec): a controller on its own joint's
+    # command and diagnostics, not on anything else under joint/<j>/.
+    pan = {"escher/*/joint/pan/command", "escher/*/joint/pan/diagnostics"}
+    assert allowed("fel-pan", "put") == pan
+    assert allowed("oracle-pan", "put") == {"escher/*/joint/pan/command"}
+    plant = {"escher/*/clock", "escher/*/plant/joints", "escher/*/plant/truth", "escher/*/plant/camera/*"}
+    assert allowed("plant", "put") == plant
+    assert allowed("memory", "put") == {"escher/*/memory/category", "escher/*/memory/prototype/*",
+                                        "escher/*/memory/answer"}
+    assert allowed("vision", "put") == {"escher/*/vision/*/target"}
+    assert allowed("vision-left", "put") == {"escher/*/vision/left/target"}
     for reader in ("recorder", "view", "launcher", "operator"):
         assert allowed(reader, "put") == set() and allowed(reader, "liveliness_token") <= {
             f"escher/*/alive/{reader}"}
     assert allowed("fel-tilt", "liveliness_token") == {"escher/*/alive/fel-tilt",
                                                        "escher/*/lockstep/tilt/fel-tilt",
-                                                       "escher/*/joint/tilt/**/@adv/**"}
+                                                       "escher/*/joint/tilt/command/@adv/**",
+                                                       "escher/*/joint/tilt/diagnostics/@adv/**"}
     # The memory is a lockstep participant too (escher.lockstep.MEMORY): its token is its own.
     assert allowed("memory", "liveliness_token") == {"escher/*/alive/memory", "escher/*/lockstep/memory/memory",
-                                                     "escher/*/memory/**/@adv/**"}
+                                                     *(f"{k}/@adv/**" for k in allowed("memory", "put"))}
     # Replies: its config, and the history its publishers keep of its own keys.
     assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set", "escher/*/plant/progress",
-                                         "escher/*/plant/**", "escher/*/clock",
-                                         "escher/*/plant/**/@adv/**", "escher/*/clock/@adv/**"}
-    assert allowed("vision", "reply") >= {"escher/*/vision/**"}
+                                         *plant, *(f"{k}/@adv/**" for k in plant)}
+    assert allowed("vision", "reply") >= {"escher/*/vision/*/target"}
     assert allowed("view", "reply") == {"escher/*/view/config", "escher/*/view/config/set",
                                         "escher/*/view/progress"}  # its own queryables only
     assert ("config-set" in granted["vision"]) and ("config-set" not in granted["operator"])

@@ -82,7 +82,7 @@ def test_two_hosts_file_splits_robot_and_workstation() -> None:
     work = load_stack(ROOT / "deploy" / "two-hosts.yaml", environ=env, host="workstation")
     assert selected_services(robot, UpOptions()) == ["router", "vision", "plant"]
     assert set(selected_services(work, UpOptions())) == {
-        "fel-pan", "fel-tilt", "fel-vergence-left", "fel-vergence-right", "memory"}
+        "fel-pan", "fel-tilt", "fel-vergence_left", "fel-vergence_right", "memory"}
     assert remote_dependencies(work, selected_services(work, UpOptions())) == {
         "router": "escher/head/alive/router"}
     for stack in (robot, work):
