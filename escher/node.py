@@ -18,6 +18,7 @@ the same way and the node goes on.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import signal
 import threading
@@ -159,6 +160,13 @@ class _Latest:
 _WAKE = object()
 
 
+@dataclass
+class _Timer:
+    period: float
+    callback: Callable[[], None]
+    due: float
+
+
 class Node:
     """A service's presence on the bus, under ``<root>/<head>/``."""
 
@@ -178,6 +186,7 @@ class Node:
         self._closed = False
         self._config: tuple[ConfigGetter, ConfigSetter] | None = None
         self._turns = self._handled = 0  # the loop's progress (written by the spin thread only)
+        self._timers: list[_Timer] = []
 
     # ------------------------------------------------------------------ keys
     def key(self, relative: str) -> str:
@@ -356,8 +365,27 @@ class Node:
         except (ValueError, EscherError) as exc:
             self._drop(key, f"refused by the service: {exc}")
 
+    def every(self, period: float, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` on the spin thread every ``period`` wall seconds, the first
+        time one period from now, while :meth:`spin` runs (a late call is not repeated to
+        catch up: the next is one period after it)."""
+        if not period > 0:
+            raise ValueError(f"a timer's period must be positive, got {period!r}")
+        self._timers.append(_Timer(period, callback, time.monotonic() + period))
+
+    def _run_timers(self) -> float:
+        """Run the timers that are due; the seconds until the next one (inf: none)."""
+        now = time.monotonic()
+        for timer in self._timers:
+            if now >= timer.due:
+                timer.callback()
+                now = time.monotonic()
+                timer.due = now + timer.period
+        return min((t.due for t in self._timers), default=math.inf) - now
+
     def spin(self, until: Callable[[], bool] | None = None, timeout: float | None = None) -> bool:
-        """Handle events until stopped, until ``until()`` is true, or ``timeout`` seconds.
+        """Handle events (and timers, :meth:`every`) until stopped, until ``until()`` is
+        true, or ``timeout`` seconds.
 
         Returns True if ``until`` became true (or was not given and the node was stopped
         on request), False on timeout.
@@ -366,10 +394,11 @@ class Node:
         while not self._stop.is_set():
             if until is not None and until():
                 return True
+            next_timer = self._run_timers()
             remaining = 0.1 if deadline is None else deadline - time.monotonic()
             if remaining <= 0:
                 return False
-            self.spin_once(min(remaining, 0.1))
+            self.spin_once(max(0.0, min(remaining, 0.1, next_timer)))
         return until is None or until()
 
     def close(self) -> None:

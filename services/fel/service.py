@@ -12,11 +12,11 @@ it learned (delete the checkpoint to start from scratch); the config reply's
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 from pydantic import ValidationError
 
+from escher.argtypes import positive_seconds
 from escher.errors import ConfigError
 from escher.lockstep import declare_participant
 from escher.node import Node
@@ -54,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", metavar="FILE",
                         help="weights file (default .escher/checkpoints/<head>/fel-<joint>.npz; 'none' disables)")
-    parser.add_argument("--checkpoint-every", type=float, default=1.0,
+    parser.add_argument("--checkpoint-every", type=positive_seconds, default=1.0,
                         help="wall seconds between checkpoints (a save takes about 1 ms)")
 
 
@@ -128,14 +128,11 @@ def run(node: Node, args: argparse.Namespace) -> int:
                                                  **gather.counts()}),
                       set_config)
     declare_participant(node, args.joint)
+    if path is not None:
+        node.every(args.checkpoint_every, lambda: _save(node, controller, path))
     node.ready()
-    last_save = time.monotonic()
     try:
-        while not node.stopping:
-            node.spin(timeout=max(0.05, args.checkpoint_every))
-            if path is not None and time.monotonic() - last_save >= args.checkpoint_every:
-                _save(node, controller, path)
-                last_save = time.monotonic()
+        node.spin()
     finally:
         if path is not None and _save(node, controller, path):
             node.log.info("saved %s (%d updates)", path, controller.net.updates)
