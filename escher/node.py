@@ -102,9 +102,7 @@ class NodeStats:
         return sum(self.dropped.values())
 
 
-# Samples a publisher keeps per key for late subscribers (a restarted recorder): 33 s of a
-# 30 Hz stream, about 2 s of a lockstep run at 16x. Camera frames are not kept (230 KB each).
-HISTORY = 1000
+HISTORY = keys.HISTORY  # (kept here too: the publisher's side of it)
 
 
 class Publisher(Generic[M]):

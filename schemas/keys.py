@@ -34,6 +34,10 @@ TRUTH = "plant/truth"
 CATEGORY = "memory/category"
 MEMORY_ANSWER = "memory/answer"
 
+# Samples a publisher keeps per key for late subscribers (a restarted recorder): 33 s of a
+# 30 Hz stream, about 2 s of a lockstep run at 16x. Camera frames are not kept (230 KB each).
+HISTORY = 1000
+
 
 def check_name(name: str, what: str = "name") -> str:
     """A head or service name: one key chunk without wildcards or separators."""

@@ -5,7 +5,7 @@
 # Copy this file to model your own head. Angles in degrees unless said, lengths in metres.
 name: escher
 
-# The foveated lens (services/plant/lens.py): perspective fovea up to theta0, log-of-spherical
+# The foveated lens (services/optics/lens.py): perspective fovea up to theta0, log-of-spherical
 # to theta1, spherical beyond; f0 = magnification * k, k from r(theta1) = r_theta1_px.
 lens:
   theta0_deg: 2.5          # edge of the perspective fovea
@@ -16,7 +16,7 @@ lens:
   width: 480               # image size, px
   height: 480
 
-# The head (services/plant/kinematics.py): pan, tilt, two vergences.
+# The head (services/optics/kinematics.py): pan, tilt, two vergences.
 head:
   baseline: 0.1            # between the vergence axes (human: 0.063)
   tilt_height: 0.1         # tilt axis above the pan base

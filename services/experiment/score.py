@@ -18,8 +18,8 @@ import numpy as np
 from escher.errors import DecodeError
 from escher.schemas.codec import decode_any
 from escher.schemas.messages import EYES, JOINTS, FelDiagnostics, GroundTruth, JointCommand, TargetObservation
-from escher.services.plant.kinematics import HeadConfig
-from escher.services.plant.lens import LensModel
+from escher.services.optics.kinematics import HeadConfig
+from escher.services.optics.lens import LensModel
 from escher.services.recorder.read import Report, read_messages
 
 FOVEA_DEG = 2.5

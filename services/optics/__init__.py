@@ -4,16 +4,19 @@
   joint limits, speeds and rates, one frozen pydantic model) and its YAML/JSON files
   (``deploy/heads/*.yaml``).
 
+- :mod:`.lens` — the foveated lens curve, its inverse and resolution;
+- :mod:`.kinematics` — the 4-DOF head's geometry, joint limits and eye poses;
+- :mod:`.truth` — a target's true angles and projection in each eye.
+
 The plant builds its head and renders through a description; vision takes its
-datasheet lens from one; the oracle takes its exact model from one. The lens curve and
-the kinematics themselves still live in the plant's :mod:`escher.services.plant.lens` and
-:mod:`escher.services.plant.kinematics` and are re-exported here, so readers of the head
-model can import from this package only. The learning side (services/fel, services/memory)
-never imports it.
+datasheet lens from one; the oracle takes its exact model from one; scoring and the toy
+plants use the lens. This package is a library, not a service: it is the one place the
+head model lives, so that no service imports another. The learning side (services/fel,
+services/memory) never imports it.
 """
 
-from escher.services.plant.kinematics import HeadConfig, JointLimits
-from escher.services.plant.lens import LensModel
+from .kinematics import HeadConfig, JointLimits
+from .lens import LensModel
 
 from .description import HeadDescription, HeadFileError, HeadSource, load_head, resolve_head
 

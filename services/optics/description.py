@@ -4,11 +4,11 @@ A description is a YAML or JSON mapping with up to three keys, each optional (wh
 left out takes ESCHeR's default, so ``{}`` is ESCHeR's head)::
 
     name: wide_baseline           # a label for logs and reports
-    lens:                          # escher.services.plant.lens.LensModel
+    lens:                          # escher.services.optics.lens.LensModel
       magnification: 7.7
       theta0_deg: 2.5
       ...
-    head:                          # escher.services.plant.kinematics.HeadConfig
+    head:                          # escher.services.optics.kinematics.HeadConfig
       baseline: 0.12
       limits:                      # if given: all four joints, every field
         pan: {lower_deg: -90, upper_deg: 90, max_speed_deg_s: 200, max_torque_nm: 20}
@@ -31,8 +31,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from escher.errors import ConfigError
-from escher.services.plant.kinematics import HeadConfig
-from escher.services.plant.lens import LensModel
+from .kinematics import HeadConfig
+from .lens import LensModel
 
 
 class HeadFileError(ConfigError):

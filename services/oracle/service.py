@@ -3,7 +3,7 @@
 This is the "preprogrammed" approach of the paper's §3.1, for comparison only: it
 back-projects the target's pixels through the exact lens inverse and the head's
 forward kinematics, triangulates, and commands its joint to the closed-form solution
-(:class:`escher.services.plant.oracle.OracleGaze`). It runs as ``oracle-<joint>``, a
+(:class:`escher.services.oracle.gaze.OracleGaze`). It runs as ``oracle-<joint>``, a
 lockstep participant like a learning controller, under the same 50 ms delay, so every
 experiment has a reference of what perfect calibration achieves. Nothing learned
 reads it.
@@ -35,7 +35,7 @@ from escher.schemas.messages import (
     EYES, JOINTS, GroundTruth, JointCommand, JointState, TargetObservation,
 )
 from escher.services.optics.description import HeadDescription, load_head
-from escher.services.plant.oracle import OracleGaze
+from escher.services.oracle.gaze import OracleGaze
 
 from .predict import PREDICTORS, TargetPredictor
 

@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from .head import Head
-from .render import Renderer, TargetSpec
+from escher.services.optics.render import Renderer, TargetSpec
 
 
 def bench(frames: int = 300) -> tuple[float, float]:

@@ -32,11 +32,11 @@ from escher.schemas.messages import GroundTruth, JointReading
 from escher.services.optics.description import resolve_head
 
 from .head import Head
-from .kinematics import EYES, JOINTS, HeadConfig, JointLimits
-from .lens import LensModel
-from .render import RenderConfig, Renderer, TargetSpec
+from escher.services.optics.kinematics import EYES, JOINTS, HeadConfig, JointLimits
+from escher.services.optics.lens import LensModel
+from escher.services.optics.render import RenderConfig, Renderer, TargetSpec
 from .stimuli import Scenario, Stimulus, make_stimulus
-from .truth import eye_truth
+from escher.services.optics.truth import eye_truth
 
 
 class Driver(Protocol):

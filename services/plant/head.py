@@ -31,7 +31,7 @@ import numpy as np
 import pybullet
 from pybullet_utils import bullet_client
 
-from .kinematics import EYE_JOINT, EYES, JOINTS, LINK_TO_CAMERA, HeadConfig
+from escher.services.optics.kinematics import EYE_JOINT, EYES, JOINTS, LINK_TO_CAMERA, HeadConfig
 
 Mode = Literal["position", "velocity"]
 

@@ -30,7 +30,7 @@ from escher.services.optics.description import HeadDescription, load_head, resol
 
 from .core import Capture, PlantCore, PlantSettings
 from .driver import SimDriver
-from .kinematics import HeadConfig
+from escher.services.optics.kinematics import HeadConfig
 from .stimuli import FixedLight, Scenario, SmoothLight
 
 

@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 from escher.services.optics.description import HeadSource
 
-from .render import TargetSpec
+from escher.services.optics.render import TargetSpec
 
 Vec3 = tuple[float, float, float]
 #: Where the head's eyes are at rest, roughly (used as the centre of the stimuli).

@@ -45,11 +45,11 @@ Decisions (see also :mod:`escher.services.recorder.mcapio` for the layout):
   (readable up to its last closed chunk), counts the messages it could not write
   (``unwritten``) and tries again with a new file :data:`RETRY_S` later.
 * **A restarted recorder recovers the recent past.** Publishers keep their last
-  :data:`escher.node.HISTORY` samples per key (not camera frames) and the recorder
+  :data:`escher.schemas.keys.HISTORY` samples per key (not camera frames) and the recorder
   subscribes with history, so what was published while it was down (and what its
   killed file's open chunk lost) comes to it first. What its previous file already
   holds is dropped (counted as ``duplicates``): :meth:`Recorder.load_prior` reads the
-  payloads of the last file of the sequence, at most ``HISTORY`` per key, and a payload
+  payloads of the last file of the sequence, at most ``keys.HISTORY`` per key, and a payload
   received on the same key within :data:`PRIOR_S` of the first message is dropped once.
   Payloads carry their own stamps, so two different messages never look alike.
 * **A restarted recorder continues.** With rotation on, numbering starts after the
@@ -78,7 +78,6 @@ from escher.schemas.messages import (
 )
 
 from escher.errors import ConfigError, DecodeError
-from escher.node import HISTORY
 from escher.schemas.codec import MAGIC
 
 from .mcapio import FORMAT, ROLE_MESSAGE, McapFile, entries_for, to_ns
@@ -99,7 +98,7 @@ def _digest(key: str, payload: bytes) -> bytes:
     return hashlib.blake2b(key.encode() + b"\0" + payload, digest_size=16).digest()
 
 
-def recent_payloads(path: Path, per_key: int = HISTORY) -> set[bytes]:
+def recent_payloads(path: Path, per_key: int = keys.HISTORY) -> set[bytes]:
     """Digests of the last ``per_key`` messages of every non-image key of a file, as far as
     it reads (a killed recorder's file up to its last chunk)."""
     report = Report(path)

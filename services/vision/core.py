@@ -13,7 +13,7 @@ flow (:mod:`.egomotion`). It reports, in pixels and pixels per second:
 - ``ego_flow``: the self-motion flow predicted at the image centre;
 - ``features`` tracked and the fit's ``inlier_ratio``.
 
-**Vision uses the lens curve** (``escher.services.plant.lens.LensModel``) as the
+**Vision uses the lens curve** (``escher.services.optics.lens.LensModel``) as the
 optics' datasheet, to turn tracked features into rays and to predict self-motion
 flow through the nonlinear lens, and for ``error_deg``, which is for display and
 scoring only. The learning side never sees the lens: it gets pixels.
@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from escher.schemas.messages import EYES, MAX_FLOW, Frame, Scalar, TargetObservation
-from escher.services.plant.lens import LensModel
+from escher.services.optics.lens import LensModel
 from escher.services.vision.egomotion import FlowTracker, ego_displacement
 from escher.services.vision.target import Blob, find_target
 from pydantic import BaseModel, ConfigDict, Field
@@ -180,7 +180,7 @@ class VisionCore:
         if blob is None:
             return TargetObservation(seen=False, **common)
         x, y, z = self.tracker.optics.unproject(blob.x, blob.y)
-        h, v = math.atan2(x, z), math.atan2(y, math.hypot(x, z))  # as plant.lens.direction_angles
+        h, v = math.atan2(x, z), math.atan2(y, math.hypot(x, z))  # as optics.lens.direction_angles
         return TargetObservation(
             seen=True, centroid=(blob.x, blob.y),
             error=(blob.x - self.center[0], blob.y - self.center[1]),

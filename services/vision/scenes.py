@@ -1,11 +1,11 @@
 """Eye images with ground truth from the plant's renderer, for vision's tests and benchmark.
 
 Not part of the service. A :class:`Scene` poses the head with its exact kinematics
-(:func:`escher.services.plant.kinematics.eye_pose`, no physics needed), forms each
-eye's image with the plant's own :class:`~escher.services.plant.render.Renderer`
+(:func:`escher.services.optics.kinematics.eye_pose`, no physics needed), forms each
+eye's image with the plant's own :class:`~escher.services.optics.render.Renderer`
 (textured panorama through the foveated lens, point lights and spheres drawn at their
 exact projection) and records the truth of the first target with the plant's
-:func:`~escher.services.plant.truth.eye_truth`. So vision is measured on the very
+:func:`~escher.services.optics.truth.eye_truth`. So vision is measured on the very
 frames the plant publishes.
 """
 
@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from escher.schemas.messages import JOINTS, Frame
-from escher.services.plant.kinematics import HeadConfig, eye_pose
-from escher.services.plant.lens import LensModel
-from escher.services.plant.render import RenderConfig, Renderer, TargetSpec
-from escher.services.plant.truth import eye_truth
+from escher.services.optics.kinematics import HeadConfig, eye_pose
+from escher.services.optics.lens import LensModel
+from escher.services.optics.render import RenderConfig, Renderer, TargetSpec
+from escher.services.optics.truth import eye_truth
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ import cv2
 from escher.schemas import keys
 from escher.schemas.messages import EYES, Frame, Scalar, TargetObservation
 from escher.services.optics.description import load_head
-from escher.services.plant.lens import LensModel
+from escher.services.optics.lens import LensModel
 from escher.services.vision.core import VisionConfig, VisionCore
 
 from escher.errors import ConfigError

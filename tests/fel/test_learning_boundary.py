@@ -20,8 +20,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 LEARNING = [ROOT / "services" / "fel", ROOT / "services" / "memory"]
 FORBIDDEN_MODULES = (
-    "escher.services.plant.lens", "escher.services.plant.kinematics", "escher.services.plant.truth",
-    "escher.services.plant.oracle", "escher.services.oracle", "escher.services.plant.head",
+    "escher.services.optics.lens", "escher.services.optics.kinematics", "escher.services.optics.truth",
+    "escher.services.oracle.gaze", "escher.services.oracle", "escher.services.plant.head",
     "escher.services.optics", "pybullet",
 )
 FORBIDDEN_NAMES = {"error_deg", "TRUTH", "GroundTruth", "EyeTruth"}

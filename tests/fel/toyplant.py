@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from escher.services.plant.lens import LensModel
+from escher.services.optics.lens import LensModel
 
 from escher.services.fel.core import FelController, JointInput
 

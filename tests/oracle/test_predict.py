@@ -15,10 +15,10 @@ from escher.services.oracle import service as oracle_service
 from escher.errors import ConfigError
 from escher.services.oracle.predict import TargetPredictor
 from escher.services.oracle.service import OracleJoint
-from escher.services.plant.kinematics import HeadConfig, eye_pose
-from escher.services.plant.lens import LensModel
-from escher.services.plant.oracle import OracleGaze
-from escher.services.plant.truth import eye_truth
+from escher.services.optics.kinematics import HeadConfig, eye_pose
+from escher.services.optics.lens import LensModel
+from escher.services.oracle.gaze import OracleGaze
+from escher.services.optics.truth import eye_truth
 
 LENS, CONFIG = LensModel(), HeadConfig()
 Q0 = {"pan": 0.05, "tilt": -0.03, "vergence_left": 0.02, "vergence_right": -0.04}

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from escher.services.plant import kinematics as K
+from escher.services.optics import kinematics as K
 from escher.services.plant.head import CommandError, Head
-from escher.services.plant.lens import LensModel
+from escher.services.optics.lens import LensModel
 
 LENS = LensModel()
 POSES = [

@@ -16,7 +16,7 @@ from escher.schemas.messages import EYES, Frame, GroundTruth
 from escher.services.optics import HeadDescription, load_head
 from escher.services.plant import service as plant_service
 from escher.services.plant.driver import SimDriver
-from escher.services.plant.kinematics import eye_pose
+from escher.services.optics.kinematics import eye_pose
 from escher.services.plant.stimuli import FixedLight, Scenario
 
 HEADS = Path(__file__).resolve().parents[2] / "deploy" / "heads"

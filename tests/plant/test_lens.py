@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from escher.services.plant.lens import LensModel
+from escher.services.optics.lens import LensModel
 
 LENS = LensModel()
 EPS = 1e-12

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from escher.services.plant.head import Head
-from escher.services.plant.lens import LensModel
-from escher.services.plant.oracle import OracleGaze
+from escher.services.optics.lens import LensModel
+from escher.services.oracle.gaze import OracleGaze
 from escher.services.plant.stimuli import Scenario, SmoothLight, make_stimulus
-from escher.services.plant.truth import head_truth
+from escher.services.optics.truth import head_truth
 
 LENS = LensModel()
 

@@ -15,7 +15,7 @@ from escher.schemas.messages import JOINTS, MAX_COMMAND, JointCommand
 from escher.services.plant.core import PlantCore
 from escher.services.plant.driver import SimDriver
 from escher.services.plant.head import CommandError, Head
-from escher.services.plant.kinematics import HeadConfig
+from escher.services.optics.kinematics import HeadConfig
 from escher.services.plant.stimuli import FixedLight, Scenario
 
 LIMITS = HeadConfig().limits

@@ -129,7 +129,7 @@ def blast(svc: Service, relative: str, payloads: list[bytes]) -> None:
 
 
 def test_the_plant_process_drops_every_bad_command_and_keeps_its_joints_in_limits(router, tmp_path):
-    from escher.services.plant.kinematics import HeadConfig
+    from escher.services.optics.kinematics import HeadConfig
 
     limits = HeadConfig().limits
     svc = Service(router, tmp_path, "plant", "plant", "--clock", "realtime", "--stimulus", "fixed_light")

@@ -156,7 +156,7 @@ def test_plant_in_lockstep_refuses_bad_commands_and_no_command_moves_a_joint_out
     """Four fake controllers (participant tokens) answer every frame with an extreme but
     valid command per joint, among malformed, stale and mislabelled ones."""
     from escher.services.plant import service as plant_service
-    from escher.services.plant.kinematics import HeadConfig
+    from escher.services.optics.kinematics import HeadConfig
 
     limits = HeadConfig().limits
     states: queue.Queue[JointState] = queue.Queue()
@@ -368,7 +368,7 @@ def test_memory_drops_bad_inputs_and_categorises_every_gesture_of_extreme_but_va
 @pytest.mark.parametrize("source", ["truth", "vision"])
 def test_oracle_drops_bad_inputs_and_every_command_it_sends_is_within_the_joint_limits(source):
     from escher.services.oracle import service as oracle_service
-    from escher.services.plant.kinematics import HeadConfig
+    from escher.services.optics.kinematics import HeadConfig
 
     limits = HeadConfig().limits
     args = parse(oracle_service, "--joint", "tilt", "--input", source)

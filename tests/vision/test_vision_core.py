@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 from escher.schemas.messages import Frame
-from escher.services.plant.lens import LensModel
+from escher.services.optics.lens import LensModel
 from escher.services.vision.core import BadFrame, VisionConfig, VisionCore, reprocess
 from escher.services.vision.egomotion import Optics
 from escher.services.vision.scenes import Scene, light, rest_joints

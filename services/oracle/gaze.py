@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from .kinematics import EYE_JOINT, EYES, JOINTS, HeadConfig, eye_pose, rot_z, tilt_frame
-from .lens import LensModel
+from escher.services.optics.kinematics import EYE_JOINT, EYES, JOINTS, HeadConfig, eye_pose, rot_z, tilt_frame
+from escher.services.optics.lens import LensModel
 
 Pixel = tuple[float, float]
 
