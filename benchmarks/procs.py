@@ -15,7 +15,6 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -25,22 +24,13 @@ from typing import Self
 
 from escher.bus import ZenohBus
 from escher.zconf import ZenohSettings
+from escher.launch.harness import escher_argv, free_port  # noqa: F401  (re-exported for the benchmarks)
 
 JOINTS = ("pan", "tilt", "vergence_left", "vergence_right")
 
 
 class StackError(RuntimeError):
     """A process of a benchmark stack failed to start or exited early."""
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def escher_argv(*args: str) -> list[str]:
-    return [sys.executable, "-m", "escher.cli", *args]
 
 
 _TICK = os.sysconf("SC_CLK_TCK")

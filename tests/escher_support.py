@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import pytest
 
 from escher.bus import ZenohBus
+from escher.launch.harness import free_port  # noqa: F401  (the tests' one free-port helper)
 from escher.zconf import ZenohSettings
 
 
@@ -28,12 +29,6 @@ def poll_until(condition, timeout: float, what: str, poll: float = 0.05):
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout} s waiting for {what}")
         time.sleep(poll)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass

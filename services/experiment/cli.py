@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import socket
 import sys
 import time
 from datetime import datetime
@@ -20,17 +19,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from escher.errors import EscherError
+from escher.launch.harness import free_port
 
 # The experiment's modules (the simulator among them) are imported by the commands that
 # use them, not here: every `escher` command builds this parser.
 if TYPE_CHECKING:
     from .plan import Run
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _progress(i: int, n: int, text: str, started: float) -> None:
@@ -101,7 +95,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     commit = _commit()
     (out / "plan.json").write_text(json.dumps(doc, indent=1))
     (out / "commit.txt").write_text(f"{commit or 'unknown'}\n")
-    port = args.port or _free_port()
+    port = args.port or free_port()
     todo: list[tuple[int, Run | None]] = [
         (seed, run) for seed in seeds for run in plans[seed] if not args.only or run.name in args.only]
     if memory:
@@ -202,7 +196,7 @@ def cmd_stability(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     results = {}
     for seed in range(args.seed0, args.seed0 + args.seeds):
-        results[str(seed)] = run_stability(out, seed, args.quick, args.port or _free_port())
+        results[str(seed)] = run_stability(out, seed, args.quick, args.port or free_port())
         for arm, r in results[str(seed)].items():
             print(f"seed {seed}, {arm}: error in (c) / end of (a) {report._fmt(r['c_over_end_of_a'])}")
     (out / "stability.json").write_text(json.dumps(report.jsonable(

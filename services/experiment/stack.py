@@ -15,13 +15,10 @@ from __future__ import annotations
 import math
 import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
-import yaml
-
 from escher.errors import EscherError
+from escher.launch import harness
 from escher.schemas.messages import JOINTS
 from escher.services.optics.description import resolve_head
 from escher.spec import REGISTRY
@@ -127,8 +124,6 @@ def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: f
     (run_dir / "scenario.json").write_text(scenario_json)
     for file_name, text in (files or {}).items():
         (run_dir / file_name).write_text(text)
-    path = run_dir / "stack.yaml"
-    path.write_text(yaml.safe_dump(stack, sort_keys=False))
     recording = run_dir / "run.mcap"
     recording.unlink(missing_ok=True)
     # A launcher state left in the folder is stale (runs are one after the other, each to
@@ -136,14 +131,11 @@ def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: f
     # launcher would refuse to start the stack as "already up".
     shutil.rmtree(run_dir / "launcher", ignore_errors=True)
     env = {**os.environ, "ESCHER_STATE_DIR": str(run_dir / "launcher")}
-    with open(run_dir / "stack.log", "w") as log:
-        done = subprocess.run(
-            [sys.executable, "-m", "escher.cli", "up", str(path), "--exit-code-from", "plant"],
-            env=env, stdout=log, stderr=subprocess.STDOUT, timeout=timeout, check=False,
-        )
-    if done.returncode != 0 or not recording.is_file():
+    code = harness.run(stack, run_dir, exit_code_from="plant", log=run_dir / "stack.log", env=env,
+                       timeout=timeout)
+    if code != 0 or not recording.is_file():
         tail = (run_dir / "stack.log").read_text(errors="replace").splitlines()[-15:]
-        raise EscherError(f"run {name} failed (exit {done.returncode}); see {run_dir / 'stack.log'}:\n"
+        raise EscherError(f"run {name} failed (exit {code}); see {run_dir / 'stack.log'}:\n"
                           + "\n".join(tail))
     return recording
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -28,16 +27,11 @@ from escher.bus import ZenohBus
 from escher.errors import EscherError
 from escher.node import query_config
 from escher.zconf import ZenohSettings
+from escher.launch.harness import free_port
 
 DEFAULT_OUT = Path("recordings/sample/sample.mcap")
 EPOCH_S = 1_700_000_000.0
 RECORDER = "sample-recorder"
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _wait_token(bus: ZenohBus, keyexpr: str, timeout: float = 30.0) -> None:
@@ -84,7 +78,7 @@ def make_sample(out: Path = DEFAULT_OUT, *, frames: int = 90, seed: int = 1, hea
     file a few MB; everything else at the full 30 Hz. Raises if a message was lost on
     the way (the recorder counts gaps in frame indices), so a sample is always whole.
     """
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, ESCHER_CONNECT=endpoint, ESCHER_HEAD=head, ESCHER_LOG_LEVEL="WARNING")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent)) / out.name

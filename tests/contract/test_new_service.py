@@ -6,16 +6,14 @@ and answers its config, and stops with ``escher down``."""
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
 import pytest
-import yaml
-from escher_support import free_port
 
 from escher.bus import ZenohBus
+from escher.launch import harness
+from escher.launch.harness import free_port
 from escher.node import query_config
 from escher.schemas import codec
 from escher.zconf import ZenohSettings
@@ -23,11 +21,6 @@ from escher.zconf import ZenohSettings
 import thermometer
 
 HERE = Path(__file__).resolve().parent
-
-
-def _escher(env: dict[str, str], cwd: Path, *args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "escher.cli", *args], env=env, cwd=cwd, text=True,
-                          capture_output=True, timeout=timeout, check=False)
 
 
 @pytest.mark.timeout(240)
@@ -45,10 +38,7 @@ def test_a_registered_service_starts_from_a_stack_file_with_no_other_edit(tmp_pa
                         "environment": {"ESCHER_CONNECT": endpoint, "ESCHER_HEAD": head},
                         "depends_on": {"router": {"condition": "service_healthy"}}},
     }}
-    (tmp_path / "stack.yaml").write_text(yaml.safe_dump(stack, sort_keys=False))
-    up = _escher(env, tmp_path, "up", "-d", "stack.yaml")
-    try:
-        assert up.returncode == 0, up.stdout + up.stderr
+    with harness.up(stack, tmp_path, env) as running:
         bus = ZenohBus.open(ZenohSettings(connect=[endpoint]))
         try:
             heard = threading.Event()
@@ -66,8 +56,5 @@ def test_a_registered_service_starts_from_a_stack_file_with_no_other_edit(tmp_pa
             bus.close()
         assert readings[0].celsius == 36.5
         assert reply.ok and reply.mode == "reading" and reply.params == {"celsius": 36.5}
-        ps = _escher(env, tmp_path, "ps", "stack.yaml")
-        assert "thermometer" in ps.stdout and "healthy" in ps.stdout, ps.stdout
-    finally:
-        down = _escher(env, tmp_path, "down", "stack.yaml")
-    assert down.returncode == 0, down.stdout + down.stderr
+        assert running.ps()["thermometer"]["state"] == "healthy"
+    assert all(row["state"] in ("exited", "stopped") for row in running.ps().values()), running.ps()

@@ -10,12 +10,10 @@ under the test's tmp_path, on the test's own port and head name.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
 import subprocess
-import sys
 import threading
 import uuid
 from collections import defaultdict
@@ -25,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 from escher_support import poll_until
 from escher.schemas.codec import decode, decode_any
 from escher.schemas.messages import (
@@ -42,6 +39,7 @@ from escher.services.experiment.plan import ADAPTIVE, HELD, Run
 from escher.services.experiment.score import (
     FOVEA_DEG,  # the scorer's acquisition criterion
 )
+from escher.launch import harness
 from escher.services.experiment.stack import compose
 from escher.spec import REGISTRY
 from escher.services.plant.stimuli import Scenario, SmoothLight
@@ -119,15 +117,17 @@ class HeadStack:
     def checkpoint(self, joint: str) -> Path:
         return self.checkpoints / f"fel-{joint}.npz"
 
-    # -- the launcher -------------------------------------------------------------------------
+    # -- the launcher (escher.launch.harness) ---------------------------------------------------
+    @property
+    def launcher(self) -> harness.Stack:
+        return harness.Stack(self.file, self.env)
+
     def escher(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "escher.cli", *args], env=self.env, cwd=self.root,
-                              text=True, capture_output=True, timeout=timeout, check=False)
+        return self.launcher.escher(*args, timeout=timeout)
 
     def up(self) -> None:
-        self.file.write_text(yaml.safe_dump(self.compose(), sort_keys=False))
-        done = self.escher("up", "-d", str(self.file), timeout=180)
-        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:] + self.logs()
+        harness.write_stack(self.compose(), self.root)
+        self.launcher.up(timeout=180)
         self.bus = ZenohBus.open(ZenohSettings(connect=[self.endpoint]))
 
     def down(self) -> None:
@@ -135,13 +135,11 @@ class HeadStack:
             self.bus.close()
             self.bus = None
         if (self.root / "state").is_dir():
-            self.escher("down", str(self.file), timeout=120)
+            self.launcher.down()
 
     def ps(self) -> dict[str, dict]:
         """``escher ps --json``: each service's state, pid and restarts."""
-        done = self.escher("ps", str(self.file), "--json")
-        assert done.returncode == 0, done.stderr
-        return {row["name"]: row for row in json.loads(done.stdout)["services"]}
+        return self.launcher.ps()
 
     def state(self) -> dict[str, dict]:
         """The launcher's state file, read directly (what ``ps`` shows, without starting a
@@ -155,15 +153,10 @@ class HeadStack:
         return {j: query_config(self.bus, self.head, f"fel-{j}").params for j in JOINTS}
 
     def log(self, service: str) -> str:
-        path = self.root / "state" / f"escher-{self.head}" / "logs" / f"{service}.log"
-        return path.read_text(errors="replace") if path.exists() else ""
+        return self.launcher.log(service)
 
     def logs(self) -> str:
-        folder = self.root / "state" / f"escher-{self.head}" / "logs"
-        if not folder.is_dir():
-            return ""
-        return "\n".join(f"--- {p.name}\n" + "\n".join(p.read_text(errors="replace").splitlines()[-15:])
-                         for p in sorted(folder.glob("*.log")))
+        return self.launcher.logs()
 
     def kill(self, service: str) -> int:
         """SIGKILL a service's process group; returns the dead pid once it is gone."""

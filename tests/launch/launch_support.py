@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import uuid
@@ -15,15 +14,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from escher_support import poll_until
+from escher.launch.harness import free_port  # noqa: F401  (the one helper; tests import it from here)
 
 CHILD = Path(__file__).with_name("child.py")
-
-
-def free_port() -> int:
-    """A TCP port on loopback that nothing listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def wait_for(condition: Callable[[], object], timeout: float = 15.0, what: str = "") -> object:

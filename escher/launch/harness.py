@@ -1,0 +1,134 @@
+"""The launcher as a library: start a stack, wait for it, look at it, stop it.
+
+The tests, the benchmarks, the sample script and the experiments all start stacks the
+same way, through the launcher's own command line in a child process (the supervisor is
+a process of its own by design: it outlives a detached ``up`` and owns the children's
+process groups)::
+
+    with harness.up(stack_dict_or_file, folder) as stack:   # escher up -d, healthy
+        stack.ps()["plant"]["state"]                        # escher ps --json
+        stack.log("plant")
+    # escher down on the way out, whatever happened
+
+    code = harness.run(stack_file, exit_code_from="plant", log=path)   # escher up, foreground
+
+:func:`free_port` is the one free-port helper: a stack's router listens on it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from escher.errors import EscherError
+
+
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def escher_argv(*args: str) -> list[str]:
+    """The command line of ``escher ARGS`` in this interpreter (no PATH lookup)."""
+    return [sys.executable, "-m", "escher.cli", *args]
+
+
+def write_stack(stack: Mapping[str, Any] | Path, folder: Path, name: str = "stack.yaml") -> Path:
+    """A stack file: ``stack`` itself if it is one, else the mapping written into ``folder``."""
+    if isinstance(stack, Path):
+        return stack.resolve()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    path.write_text(yaml.safe_dump(dict(stack), sort_keys=False))
+    return path.resolve()
+
+
+@dataclass
+class Stack:
+    """A stack file and the environment its launcher runs in."""
+
+    file: Path
+    env: dict[str, str] = field(default_factory=lambda: dict(os.environ))
+
+    @property
+    def folder(self) -> Path:
+        return self.file.parent
+
+    def escher(self, *args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+        """``escher ARGS`` in the stack's folder and environment (never raises on failure)."""
+        return subprocess.run(escher_argv(*args), env=self.env, cwd=self.folder, text=True,
+                              capture_output=True, timeout=timeout, check=False)
+
+    def up(self, *services: str, timeout: float = 180.0) -> None:
+        """``escher up -d``: returns once every service started is healthy (or raises)."""
+        done = self.escher("up", "-d", str(self.file), *services, timeout=timeout)
+        if done.returncode != 0:
+            raise EscherError(f"escher up failed (exit {done.returncode}):\n"
+                              + done.stdout[-3000:] + done.stderr[-3000:] + self.logs())
+
+    def down(self, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+        return self.escher("down", str(self.file), timeout=timeout)
+
+    def ps(self) -> dict[str, dict[str, Any]]:
+        """``escher ps --json``: each service's row (state, pid, restarts, ...)."""
+        done = self.escher("ps", str(self.file), "--json")
+        if done.returncode != 0:
+            raise EscherError(f"escher ps failed: {done.stderr.strip()}")
+        return {row["name"]: row for row in json.loads(done.stdout)["services"]}
+
+    def log_folder(self) -> Path | None:
+        """Where the launcher writes the services' logs (None before any ``up``)."""
+        from escher.launch.stack import load_stack
+
+        folder = load_stack(self.file, self.env).state_dir(self.env) / "logs"
+        return folder if folder.is_dir() else None
+
+    def log(self, service: str) -> str:
+        folder = self.log_folder()
+        path = folder / f"{service}.log" if folder else None
+        return path.read_text(errors="replace") if path and path.exists() else ""
+
+    def logs(self, lines: int = 15) -> str:
+        """The end of every service's log, for a failure message."""
+        folder = self.log_folder()
+        if folder is None:
+            return ""
+        return "\n".join(f"--- {p.name}\n" + "\n".join(p.read_text(errors="replace").splitlines()[-lines:])
+                         for p in sorted(folder.glob("*.log")))
+
+
+@contextmanager
+def up(stack: Mapping[str, Any] | Path, folder: Path, env: Mapping[str, str] | None = None,
+       timeout: float = 180.0) -> Iterator[Stack]:
+    """Start ``stack`` (a stack file, or a mapping written to ``folder/stack.yaml``) detached,
+    wait until it is healthy, and stop it (``escher down``) on the way out."""
+    running = Stack(write_stack(stack, folder), dict(os.environ if env is None else env))
+    try:
+        running.up(timeout=timeout)
+        yield running
+    finally:
+        running.down()
+
+
+def run(stack: Mapping[str, Any] | Path, folder: Path, *, exit_code_from: str, log: Path,
+        env: Mapping[str, str] | None = None, timeout: float = 1800.0) -> int:
+    """Run ``stack`` in the foreground until ``exit_code_from`` exits (``escher up
+    --exit-code-from``), with the launcher's output in ``log``; returns its exit code."""
+    path = write_stack(stack, folder)
+    with open(log, "w") as out:
+        done = subprocess.run(escher_argv("up", str(path), "--exit-code-from", exit_code_from),
+                              env=dict(os.environ if env is None else env), cwd=path.parent,
+                              stdout=out, stderr=subprocess.STDOUT, timeout=timeout, check=False)
+    return done.returncode
