@@ -23,6 +23,10 @@ import sys
 import time
 
 import numpy as np
+
+from escher.bus import ZenohBus
+from escher.lockstep import Barrier, declare_participant
+from escher.node import Node, install_signal_handlers
 from escher.schemas import keys
 from escher.schemas.messages import (
     EYES,
@@ -34,10 +38,6 @@ from escher.schemas.messages import (
     JointState,
     TargetObservation,
 )
-
-from escher.bus import ZenohBus
-from escher.lockstep import Barrier, declare_participant
-from escher.node import Node, install_signal_handlers
 from escher.zconf import ZenohSettings
 
 

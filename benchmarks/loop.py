@@ -39,6 +39,7 @@ import time
 from collections import defaultdict
 
 import numpy as np
+
 from escher.schemas import codec
 from escher.schemas.messages import Clock, JointCommand, TargetObservation
 

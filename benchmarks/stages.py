@@ -18,6 +18,7 @@ from collections.abc import Callable
 
 import cv2
 import numpy as np
+
 from escher.schemas.messages import EYES, JOINTS, Frame, JointCommand
 from escher.services.plant.lens import LensModel
 from escher.services.vision.core import VisionConfig, VisionCore

@@ -19,8 +19,15 @@ from typing import IO
 from escher.errors import StackError
 from escher.launch.output import tail_lines
 from escher.launch.stack import Service, load_stack, normalize_project_name, state_dir_for
-from escher.launch.state import (ServiceRecord, StackState, StatePaths, group_members,
-                                 pid_alive, terminate_groups, wait_pid_gone)
+from escher.launch.state import (
+    ServiceRecord,
+    StackState,
+    StatePaths,
+    group_members,
+    pid_alive,
+    terminate_groups,
+    wait_pid_gone,
+)
 
 DEFAULT_FILES = ("compose.yaml", "compose.yml", "docker-compose.yaml", "docker-compose.yml")
 

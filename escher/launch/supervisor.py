@@ -19,7 +19,12 @@ from typing import IO
 from escher.errors import ConfigError, StackError
 from escher.launch.graph import closure, stop_waves
 from escher.launch.health import (
-    CommandProbe, Health, HealthSourceFailed, Hung, LivelinessWatcher, ProgressProbe,
+    CommandProbe,
+    Health,
+    HealthSourceFailed,
+    Hung,
+    LivelinessWatcher,
+    ProgressProbe,
 )
 from escher.launch.output import LogMux
 from escher.launch.process import Child, Exited, spawn_error

@@ -5,7 +5,6 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-
 from .memory_plan import MemoryRun
 from .stack import compose, head_files, launch, prepare
 

@@ -12,8 +12,18 @@ import numpy as np
 
 from .plan import LEARNERS, Run, run_name
 from .score import (
-    VIBRATION_DEG, RunData, lowpass_velocity, acquisitions, coordination, dominance_time, error_power, helps_from,
-    jacobian, period2_amplitude, residual_deg, rms_px,
+    VIBRATION_DEG,
+    RunData,
+    acquisitions,
+    coordination,
+    dominance_time,
+    error_power,
+    helps_from,
+    jacobian,
+    lowpass_velocity,
+    period2_amplitude,
+    residual_deg,
+    rms_px,
 )
 
 FRAME_MS = 1000 / 30

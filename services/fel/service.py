@@ -23,7 +23,12 @@ from escher.lockstep import declare_participant
 from escher.node import Node
 from escher.schemas import keys
 from escher.schemas.messages import (
-    JOINTS, FelDiagnostics, JointCommand, JointState, Prototype, TargetObservation,
+    JOINTS,
+    FelDiagnostics,
+    JointCommand,
+    JointState,
+    Prototype,
+    TargetObservation,
 )
 
 from .core import LEARNERS, MODES, CheckpointError, FelController, FelParams, Step

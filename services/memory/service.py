@@ -36,7 +36,13 @@ from escher.lockstep import MEMORY, declare_participant
 from escher.node import Node
 from escher.schemas import keys
 from escher.schemas.messages import (
-    EYES, JOINTS, Category, JointCommand, MemoryAnswer, Prototype, TargetObservation,
+    EYES,
+    JOINTS,
+    Category,
+    JointCommand,
+    MemoryAnswer,
+    Prototype,
+    TargetObservation,
 )
 
 from .core import MODES, MemoryCore, MemoryParams

@@ -43,7 +43,6 @@ import numpy as np
 from minisom import MiniSom
 from pydantic import BaseModel, ConfigDict, Field
 
-
 CRITERION_PATTERNS = 600  # the most recent patterns the silhouette is computed on
 
 

@@ -32,7 +32,12 @@ from escher.lockstep import FrameAssembler, declare_participant
 from escher.node import Node
 from escher.schemas import keys
 from escher.schemas.messages import (
-    EYES, JOINTS, GroundTruth, JointCommand, JointState, TargetObservation,
+    EYES,
+    JOINTS,
+    GroundTruth,
+    JointCommand,
+    JointState,
+    TargetObservation,
 )
 from escher.services.optics.description import HeadDescription, load_head
 from escher.services.plant.oracle import OracleGaze

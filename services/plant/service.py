@@ -17,9 +17,9 @@ import argparse
 import queue
 import threading
 import time
+from pathlib import Path
 
 import cv2
-from pathlib import Path
 
 from escher.errors import ConfigError
 from escher.lockstep import MEMORY, Barrier

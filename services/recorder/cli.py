@@ -30,10 +30,9 @@ def _bus_flags(p: argparse.ArgumentParser, *, node: bool) -> None:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from escher.schemas import keys
-
     from escher.bus import ZenohBus
     from escher.node import Node, install_signal_handlers
+    from escher.schemas import keys
     from escher.service import settings_from_args, setup_logging
 
     from . import service

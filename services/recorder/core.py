@@ -71,15 +71,20 @@ from pathlib import Path
 
 from mcap.records import Message
 
-from escher.schemas.codec import decode_any
-from escher.schemas import keys
-from escher.schemas.messages import (
-    BY_SCHEMA, Clock, FelDiagnostics, Frame, GroundTruth, JointCommand, JointState, TargetObservation,
-)
-
 from escher.errors import ConfigError, DecodeError
 from escher.node import HISTORY
-from escher.schemas.codec import MAGIC
+from escher.schemas import keys
+from escher.schemas.codec import MAGIC, decode_any
+from escher.schemas.messages import (
+    BY_SCHEMA,
+    Clock,
+    FelDiagnostics,
+    Frame,
+    GroundTruth,
+    JointCommand,
+    JointState,
+    TargetObservation,
+)
 
 from .mcapio import FORMAT, ROLE_MESSAGE, McapFile, entries_for, to_ns
 from .read import Report, iter_records

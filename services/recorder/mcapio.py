@@ -34,11 +34,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mcap.writer import CompressionType, Writer
+
 from escher.schemas.base import Message
 from escher.schemas.codec import MAGIC
 from escher.schemas.export import json_schema
 from escher.schemas.messages import Frame
-from mcap.writer import CompressionType, Writer
 
 FORMAT = "escher-mcap/1"
 LIBRARY = "escher recorder"

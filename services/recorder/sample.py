@@ -22,11 +22,10 @@ import threading
 import time
 from pathlib import Path
 
-from escher.schemas.messages import JOINTS
-
 from escher.bus import ZenohBus
 from escher.errors import EscherError
 from escher.node import query_config
+from escher.schemas.messages import JOINTS
 from escher.zconf import ZenohSettings
 
 DEFAULT_OUT = Path("recordings/sample/sample.mcap")

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
-from escher.errors import ConfigError, EscherError
 from escher.argtypes import positive_float, positive_int
+from escher.errors import ConfigError, EscherError
 from escher.node import Node
 
 from .core import DEFAULT_CHUNK, DEFAULT_FILE_BYTES, DEFAULT_TOTAL_BYTES, RETRY_S, Recorder, RecorderSettings

@@ -65,10 +65,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def cmd_view(args: argparse.Namespace) -> int:
     """Run the view as the flags say; prints where to connect and what it wrote."""
-    from escher.schemas import keys
-
     from escher.bus import ZenohBus
     from escher.node import Node, install_signal_handlers
+    from escher.schemas import keys
     from escher.service import settings_from_args, setup_logging
 
     from .live import FoxgloveView

@@ -27,6 +27,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+
 from escher.schemas.messages import (
     EYES,
     JOINTS,

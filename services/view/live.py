@@ -23,9 +23,9 @@ from typing import Any, Self
 
 import cv2
 import numpy as np
-from escher.schemas.messages import EYES, JOINTS
 
 from escher.errors import EscherError
+from escher.schemas.messages import EYES, JOINTS
 
 log = logging.getLogger(__name__)
 

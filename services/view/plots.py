@@ -13,6 +13,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from escher.atomic import write_bytes
 from escher.schemas.messages import EYES, JOINTS
 

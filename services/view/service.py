@@ -23,11 +23,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from escher.schemas import keys
-from escher.schemas.messages import EYES, FelDiagnostics, Frame, TargetObservation
-
 from escher.errors import ConfigError, EscherError
 from escher.node import Node
+from escher.schemas import keys
+from escher.schemas.messages import EYES, FelDiagnostics, Frame, TargetObservation
 
 from .core import ViewCore, dominance_record, error_record
 from .live import FoxgloveView

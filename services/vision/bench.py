@@ -17,6 +17,7 @@ import time
 
 import cv2
 import numpy as np
+
 from escher.schemas.messages import EYES, Frame
 from escher.services.vision.core import VisionConfig, VisionCore
 from escher.services.vision.scenes import Scene, light, rest_joints

@@ -43,11 +43,12 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
 from escher.schemas.messages import EYES, MAX_FLOW, Frame, Scalar, TargetObservation
 from escher.services.plant.lens import LensModel
 from escher.services.vision.egomotion import FlowTracker, ego_displacement
 from escher.services.vision.target import Blob, find_target
-from pydantic import BaseModel, ConfigDict, Field
 
 
 class BadFrame(ValueError):

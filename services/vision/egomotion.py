@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
 from escher.services.plant.lens import LensModel
 
 

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
 from escher.schemas.messages import JOINTS, Frame
 from escher.services.plant.kinematics import HeadConfig, eye_pose
 from escher.services.plant.lens import LensModel

@@ -30,14 +30,14 @@ import argparse
 import json
 
 import cv2
+
+from escher.errors import ConfigError
+from escher.node import Node, Publisher
 from escher.schemas import keys
 from escher.schemas.messages import EYES, Frame, Scalar, TargetObservation
 from escher.services.optics.description import load_head
 from escher.services.plant.lens import LensModel
 from escher.services.vision.core import VisionConfig, VisionCore
-
-from escher.errors import ConfigError
-from escher.node import Node, Publisher
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

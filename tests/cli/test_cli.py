@@ -10,7 +10,6 @@ import uuid
 from pathlib import Path
 
 import pytest
-
 from escher_support import free_port
 
 REPO = Path(__file__).resolve().parents[2]

@@ -432,8 +432,13 @@ def test_history_on_the_plants_keys_comes_only_from_the_plant(material: security
     its forged samples locally (its puts are refused at the router), but its replies are
     refused too: a recorder's history holds the plant's clock only, and it does hold the
     plant's past (the default-deny policy grants the history machinery to the owner)."""
-    from zenoh.ext import CacheConfig, HistoryConfig, MissDetectionConfig
-    from zenoh.ext import declare_advanced_publisher, declare_advanced_subscriber
+    from zenoh.ext import (
+        CacheConfig,
+        HistoryConfig,
+        MissDetectionConfig,
+        declare_advanced_publisher,
+        declare_advanced_subscriber,
+    )
 
     from escher.schemas.messages import Clock
 
@@ -627,7 +632,7 @@ def test_only_a_service_answers_for_its_config(material: security.Material,
             bus = _session(material, intruder, endpoint)
             handles = []
             for expr, reply_key in ((key, key), (f"escher/{head}/**", key),
-                                    (f"escher/{head}/**", f"escher/*/plant/config")):
+                                    (f"escher/{head}/**", "escher/*/plant/config")):
                 def answer(query, reply_key=reply_key) -> None:
                     try:
                         query.reply(reply_key, forged)

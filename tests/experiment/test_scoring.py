@@ -16,7 +16,13 @@ import pytest
 from escher.schemas.messages import EYES, JOINTS
 from escher.services.experiment import report
 from escher.services.experiment.score import (
-    RunData, acquisitions, coordination, dominance_time, floor_frames, helps_from, period2_amplitude,
+    RunData,
+    acquisitions,
+    coordination,
+    dominance_time,
+    floor_frames,
+    helps_from,
+    period2_amplitude,
 )
 
 FPS = 30.0

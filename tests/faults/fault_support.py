@@ -26,7 +26,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from escher_support import poll_until
+from escher_support import free_port, poll_until
+
+from escher.bus import ZenohBus
+from escher.launch.state import StatePaths
+from escher.node import query_config
 from escher.schemas.codec import decode, decode_any
 from escher.schemas.messages import (
     EYES,
@@ -45,12 +49,7 @@ from escher.services.experiment.score import (
 from escher.services.experiment.stack import compose, service_name
 from escher.services.plant.stimuli import Scenario, SmoothLight
 from escher.services.recorder.read import Report, read_messages
-from escher_support import free_port
-
-from escher.bus import ZenohBus
 from escher.zconf import ZenohSettings
-from escher.launch.state import StatePaths
-from escher.node import query_config
 
 CONTROLLERS = {joint: service_name(joint) for joint in JOINTS}  # joint -> stack service name
 

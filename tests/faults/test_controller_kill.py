@@ -26,11 +26,11 @@ import math
 
 import numpy as np
 import pytest
-from escher.services.plant.core import PlantSettings
-from escher.services.plant.stimuli import SmoothLight
 from fault_support import HeadStack, Probe, head_run, load_series, outages, recovery
 
 from escher.node import query_config
+from escher.services.plant.core import PlantSettings
+from escher.services.plant.stimuli import SmoothLight
 
 # Simulated seconds of learning before the first fault: then the light moves at about
 # 4 deg/s (seed 1), so the hold costs tracking (at 12 s it is nearly still).

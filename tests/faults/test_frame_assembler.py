@@ -6,14 +6,14 @@ from __future__ import annotations
 import argparse
 import threading
 
+from escher_support import poll_until, wait_for_token
+
 from escher.bus import MemoryBus
 from escher.lockstep import FrameAssembler
 from escher.node import Node, query_config
 from escher.schemas import codec
 from escher.schemas.messages import JointCommand, JointReading, JointState, TargetObservation
 from escher.services.fel import service as fel_service
-
-from escher_support import poll_until, wait_for_token
 
 PARTS = ("state", "left", "right")
 FAR = 10**6

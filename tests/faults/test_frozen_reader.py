@@ -13,6 +13,7 @@ import threading
 from pathlib import Path
 
 import pytest
+from escher_support import escher_command, poll_until, wait_for_token
 
 from escher.bus import MemoryBus
 from escher.errors import EscherError
@@ -20,8 +21,6 @@ from escher.node import Node, query_config
 from escher.schemas import codec
 from escher.schemas.messages import Clock
 from escher.services.plant import service as plant_service
-
-from escher_support import escher_command, poll_until, wait_for_token
 
 FRAMES = 150  # two camera frames of ~300 KB each a frame: far more than any buffer holds
 FROZEN = Path(__file__).with_name("frozen_reader.py")

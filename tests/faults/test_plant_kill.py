@@ -13,11 +13,11 @@ import threading
 
 import numpy as np
 import pytest
-from escher.schemas.codec import decode
-from escher.schemas.messages import JOINTS, Clock
 from fault_support import HeadStack, Probe, load_series
 
 from escher.node import query_config
+from escher.schemas.codec import decode
+from escher.schemas.messages import JOINTS, Clock
 
 LEARN_S = 10.0  # simulated seconds of the first run before the kill
 AGAIN_S = 6.0  # simulated seconds of the second run watched

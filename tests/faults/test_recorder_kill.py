@@ -17,10 +17,10 @@ import os
 import signal
 
 import pytest
-from escher.services.recorder.read import Report, read_messages
 from fault_support import HeadStack, Probe, Tape, per_key, wait_until
 
 from escher.node import query_config
+from escher.services.recorder.read import Report, read_messages
 
 CHUNK = 65536
 

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from escher.schemas.messages import JOINTS
 from fault_support import HeadStack, Probe, load_series
 
 from escher.node import query_config
+from escher.schemas.messages import JOINTS
 
 LEARN_S = 10.0
 # The realtime test's restart delay. With 0.2 s a quick machine had the router back and

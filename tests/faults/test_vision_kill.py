@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from escher.schemas.messages import JOINTS
-from escher.services.fel.signals import JOINT_EYES
 from fault_support import HeadStack, Probe, load_series, outages, recovery
 
 from escher.node import query_config
+from escher.schemas.messages import JOINTS
+from escher.services.fel.signals import JOINT_EYES
 
 LEARN_S = 10.0
 AFTER_S = 5.0

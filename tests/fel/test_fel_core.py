@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
+import toyplant as tp
 
 from escher.schemas.messages import Prototype
-import toyplant as tp
 from escher.services.fel.core import (
-    DIVERGED_OUTPUT, CheckpointError, FelController, FelParams, JointInput, last_good,
+    DIVERGED_OUTPUT,
+    CheckpointError,
+    FelController,
+    FelParams,
+    JointInput,
+    last_good,
 )
 from escher.services.fel.network import Network
 

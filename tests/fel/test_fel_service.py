@@ -6,17 +6,21 @@ import argparse
 import threading
 
 import pytest
+from escher_support import wait_for_token
 
 from escher.bus import MemoryBus
 from escher.node import Node, query_config
 from escher.schemas import codec
 from escher.schemas.messages import (
-    ConfigRequest, FelDiagnostics, JointCommand, JointReading, JointState, TargetObservation,
+    ConfigRequest,
+    FelDiagnostics,
+    JointCommand,
+    JointReading,
+    JointState,
+    TargetObservation,
 )
 from escher.services.fel import service as fel_service
 from escher.services.fel.core import FelController, FelParams, last_good
-
-from escher_support import wait_for_token
 
 
 def args_for(joint: str, tmp_path, **overrides) -> argparse.Namespace:

@@ -16,9 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from escher.services.plant.lens import LensModel
-
 from escher.services.fel.core import FelController, JointInput
+from escher.services.plant.lens import LensModel
 
 
 @dataclass

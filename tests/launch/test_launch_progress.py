@@ -7,11 +7,12 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
+from launch_support import StackRun, wait_for
+
 from escher.bus import MemoryBus, ZenohBus
 from escher.launch.health import Hung, ProgressCheck, ProgressProbe, progress_key
 from escher.node import Node, query_config
 from escher.zconf import ZenohSettings
-from launch_support import StackRun, wait_for
 
 HUNG = Path(__file__).with_name("hung_service.py")
 

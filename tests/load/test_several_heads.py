@@ -26,13 +26,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from escher_support import Router, escher_command, free_port, wait_for_port, wait_for_token
 
 from escher.bus import ZenohBus
 from escher.node import query_config
 from escher.schemas import codec
 from escher.schemas.messages import EYES, JOINTS, Clock, FelDiagnostics, GroundTruth, JointCommand, JointState
-
-from escher_support import Router, escher_command, free_port, wait_for_port, wait_for_token
 
 FRAMES = 360  # 12 s of simulated time
 

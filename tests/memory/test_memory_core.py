@@ -6,13 +6,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+from memory_synth import stream
 
 from escher.schemas import codec
 from escher.schemas.messages import Category, Prototype
 from escher.services.fel.core import FelController, FelParams, JointInput
 from escher.services.memory.core import MemoryCore, MemoryParams
-
-from memory_synth import stream
 
 
 def trained(n: int = 40, seed: int = 0, mode: str = "full") -> tuple[MemoryCore, list]:

@@ -13,6 +13,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
+from escher_support import free_port
 
 from escher.schemas.codec import decode_any
 from escher.schemas.messages import FelDiagnostics, JointCommand, Prototype
@@ -21,8 +22,6 @@ from escher.services.experiment.memory_stack import execute_memory
 from escher.services.experiment.plan import ADAPTIVE, HELD, Run, _joints
 from escher.services.plant.stimuli import Gestures, Scenario
 from escher.services.recorder.read import Report, read_messages
-
-from escher_support import free_port
 
 HASHED = ("memory/category", "memory/answer", "memory/prototype/", "joint/")
 

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from memory_synth import stream
 
 from escher.services.memory.pattern import (
-    FrameSample, Gesture, PatternSpec, Segmenter, build_pattern, displacement, normalise, resample,
+    FrameSample,
+    Gesture,
+    PatternSpec,
+    Segmenter,
+    build_pattern,
+    displacement,
+    normalise,
+    resample,
 )
-
-from memory_synth import stream
 
 
 def test_segmenter_finds_the_known_gesture_boundaries():

@@ -5,17 +5,22 @@ from __future__ import annotations
 import argparse
 import threading
 
+from escher_support import wait_for_token
+from memory_synth import stream
+
 from escher.bus import MemoryBus
 from escher.node import Node, query_config
 from escher.schemas import codec
 from escher.schemas.messages import (
-    Category, ConfigRequest, JointCommand, MemoryAnswer, Prototype, TargetObservation,
+    Category,
+    ConfigRequest,
+    JointCommand,
+    MemoryAnswer,
+    Prototype,
+    TargetObservation,
 )
-from escher.services.memory.pattern import FrameSample
 from escher.services.memory import service as memory_service
-
-from escher_support import wait_for_token
-from memory_synth import stream
+from escher.services.memory.pattern import FrameSample
 
 
 def args_for(tmp_path, *extra: str) -> argparse.Namespace:

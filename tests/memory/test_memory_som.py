@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from memory_synth import stream
 
 from escher.services.memory.pattern import PatternSpec, Segmenter, build_pattern
 from escher.services.memory.som import SensorimotorMap, SomParams, cut, schedule
-
-from memory_synth import stream
 
 
 def patterns(n: int, seed: int) -> tuple[np.ndarray, list[str]]:

@@ -7,11 +7,11 @@ import subprocess
 import threading
 import time
 
+from escher_support import escher_command, wait_for_token
+
 from escher.node import Node, query_config
 from escher.schemas import codec
 from escher.schemas.messages import ConfigRequest, JointCommand, JointState
-
-from escher_support import escher_command, wait_for_token
 
 
 def test_malformed_payload_over_zenoh(router):

@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
-import json
 import subprocess
 from pathlib import Path
 
 import pytest
 import yaml
+from escher_support import escher_command
 
 from escher.services.optics import (
-    HeadConfig, HeadDescription, HeadFileError, LensModel, load_head, resolve_head,
+    HeadConfig,
+    HeadDescription,
+    HeadFileError,
+    LensModel,
+    load_head,
+    resolve_head,
 )
-
-from escher_support import escher_command
 
 HEADS = Path(__file__).resolve().parents[2] / "deploy" / "heads"
 VARIANTS = sorted(p for p in HEADS.glob("*.yaml") if p.name != "escher.yaml")

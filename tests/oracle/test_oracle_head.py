@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from escher.services.oracle import service as oracle_service
 from escher.service import build_parser
 from escher.services.optics import HeadDescription, load_head
+from escher.services.oracle import service as oracle_service
 
 HEADS = Path(__file__).resolve().parents[2] / "deploy" / "heads"
 

@@ -9,10 +9,10 @@ import argparse
 import numpy as np
 import pytest
 
+from escher.errors import ConfigError
 from escher.schemas.messages import EYES, JOINTS, EyeTruth, GroundTruth
 from escher.service import build_parser
 from escher.services.oracle import service as oracle_service
-from escher.errors import ConfigError
 from escher.services.oracle.predict import TargetPredictor
 from escher.services.oracle.service import OracleJoint
 from escher.services.plant.kinematics import HeadConfig, eye_pose

@@ -11,6 +11,7 @@ import threading
 
 import numpy as np
 import pytest
+from escher_support import escher_command, wait_for_token
 
 from escher.bus import MemoryBus
 from escher.lockstep import declare_participant
@@ -21,8 +22,6 @@ from escher.services.plant import service as plant_service
 from escher.services.plant.core import PlantCore, PlantSettings
 from escher.services.plant.driver import SimDriver
 from escher.services.plant.stimuli import FixedLight, Scenario, SmoothLight
-
-from escher_support import escher_command, wait_for_token
 
 
 def scripted(frame: int, joint: str) -> float:

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from escher.services.plant.head import Head
-from escher.services.plant.render import RenderConfig, Renderer, TargetSpec
 from escher.services.plant.panorama import BackgroundConfig
+from escher.services.plant.render import RenderConfig, Renderer, TargetSpec
 from escher.services.plant.truth import head_truth
 
 POSE = {"pan": 0.1, "tilt": 0.05, "vergence_left": -0.05, "vergence_right": 0.05}

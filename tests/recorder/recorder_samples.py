@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
 from escher.schemas import codec
 from escher.schemas.base import Message
 from escher.schemas.messages import (

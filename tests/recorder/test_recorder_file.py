@@ -8,17 +8,16 @@ import json
 from pathlib import Path
 
 import pytest
-from escher.schemas import codec
-from escher.schemas.export import json_schema
-from escher.schemas.messages import BY_SCHEMA, Clock, JointCommand
-from escher.services.recorder.mcapio import RAW_IMAGE, RAW_IMAGE_SCHEMA
-from escher.services.recorder.read import Report, read_messages
 from mcap.reader import make_reader
 from recorder_samples import HEAD, frame, record, samples
 
-from escher.services.recorder.core import Recorder, RecorderSettings
-
 from escher.errors import ConfigError
+from escher.schemas import codec
+from escher.schemas.export import json_schema
+from escher.schemas.messages import BY_SCHEMA, Clock, JointCommand
+from escher.services.recorder.core import Recorder, RecorderSettings
+from escher.services.recorder.mcapio import RAW_IMAGE, RAW_IMAGE_SCHEMA
+from escher.services.recorder.read import Report, read_messages
 
 EPOCH = 1_000_000_000_000
 

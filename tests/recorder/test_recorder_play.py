@@ -9,14 +9,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from escher.schemas import codec
-from escher.schemas.messages import Clock
-from escher.services.recorder.play import PlaySettings, play
-from escher.services.recorder.read import NotMcap
 from recorder_samples import HEAD, frame, record, samples
 
 from escher.bus import MemoryBus
 from escher.errors import EscherError
+from escher.schemas import codec
+from escher.schemas.messages import Clock
+from escher.services.recorder.play import PlaySettings, play
+from escher.services.recorder.read import NotMcap
 
 PERIOD = 0.01
 

@@ -8,11 +8,12 @@ import io
 from pathlib import Path
 
 import pytest
+from recorder_samples import HEAD, frame, record, samples
+
 from escher.schemas import codec
 from escher.schemas.messages import JointState
 from escher.services.recorder.info import export_csv, format_info, info
 from escher.services.recorder.read import NotMcap, Report, read_messages
-from recorder_samples import HEAD, frame, record, samples
 
 
 def frames_file(path: Path, n: int = 40) -> list[bytes]:

@@ -6,10 +6,10 @@ import subprocess
 import threading
 from pathlib import Path
 
+from escher_support import escher_command, wait_for_token
+
 from escher.schemas import codec
 from escher.schemas.messages import TargetObservation
-
-from escher_support import escher_command, wait_for_token
 
 SAMPLE = Path(__file__).resolve().parents[2] / "recordings" / "sample" / "sample.mcap"
 

@@ -7,14 +7,15 @@ import json
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
+
+from escher.cli import main
 from escher.schemas import codec
 from escher.schemas.export import json_schema
 from escher.schemas.messages import BY_SCHEMA, Clock
-from escher.cli import main
 from escher.services.recorder.info import info
 from escher.services.recorder.read import Report, read_messages
 from escher.services.recorder.sample import make_sample
-from mcap.reader import make_reader
 
 SAMPLE = Path(__file__).resolve().parents[2] / "recordings" / "sample" / "sample.mcap"
 

@@ -15,9 +15,6 @@ import time
 from pathlib import Path
 
 import pytest
-from escher.schemas import codec
-from escher.services.recorder import service
-from escher.services.recorder.read import Report, read_messages
 from escher_support import escher_command, poll_until, wait_for_token
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader, make_reader
@@ -25,6 +22,9 @@ from recorder_samples import HEAD, frame, samples
 
 from escher.bus import MemoryBus
 from escher.node import Node, query_config
+from escher.schemas import codec
+from escher.services.recorder import service
+from escher.services.recorder.read import Report, read_messages
 
 
 def recorder_command(*args: str) -> list[str]:

@@ -23,8 +23,18 @@ from hypothesis import strategies as st
 from escher.schemas import codec
 from escher.schemas.base import Message
 from escher.schemas.messages import (
-    BY_SCHEMA, Category, Clock, EyeTruth, FelDiagnostics, Frame, GroundTruth, JointCommand, JointReading,
-    JointState, Prototype, TargetObservation,
+    BY_SCHEMA,
+    Category,
+    Clock,
+    EyeTruth,
+    FelDiagnostics,
+    Frame,
+    GroundTruth,
+    JointCommand,
+    JointReading,
+    JointState,
+    Prototype,
+    TargetObservation,
 )
 
 Path = tuple[Any, ...]

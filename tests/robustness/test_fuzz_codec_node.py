@@ -11,18 +11,24 @@ import threading
 
 import numpy as np
 import pytest
+from bad_payloads import ANY_SCHEMA_MUTATIONS, EXAMPLES, MUTATIONS, bad_payload, clock, command, observation
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import model_validator
 
-from bad_payloads import ANY_SCHEMA_MUTATIONS, EXAMPLES, MUTATIONS, bad_payload, clock, command, observation
 from escher.bus import MemoryBus
 from escher.errors import DecodeError
 from escher.node import Node, query_config
 from escher.schemas import codec, keys
 from escher.schemas.base import Message
 from escher.schemas.messages import (
-    EYES, MAX_FLOW, MAX_PIXELS, MAX_TIME, Frame, JointCommand, TargetObservation,
+    EYES,
+    MAX_FLOW,
+    MAX_PIXELS,
+    MAX_TIME,
+    Frame,
+    JointCommand,
+    TargetObservation,
 )
 
 PURE = settings(max_examples=150, deadline=None, derandomize=True, database=None)

@@ -16,14 +16,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from bad_payloads import ANY_SCHEMA_MUTATIONS, command, joint_state, observation, prototype, seeded_batch, small_frame
+from escher_support import escher_command, wait_for_token
+
 from escher.bus import ZenohBus
 from escher.errors import EscherError
 from escher.node import query_config
 from escher.schemas import codec, keys
 from escher.schemas.messages import EYES, JOINTS, MAX_COMMAND, Frame, JointCommand, JointState, TargetObservation
-from escher_support import escher_command, wait_for_token
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -10,24 +10,46 @@ import argparse
 import itertools
 import math
 import queue
-import traceback
 import random
+import traceback
 
 import numpy as np
 import pytest
+from bad_payloads import (
+    ANY_SCHEMA_MUTATIONS,
+    EXAMPLES,
+    bad_payload,
+    clock,
+    command,
+    joint_state,
+    observation,
+    prototype,
+    small_frame,
+    truth,
+)
+from fuzz_harness import Running, fuzz, interleave
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bad_payloads import (
-    ANY_SCHEMA_MUTATIONS, EXAMPLES, bad_payload, clock, command, joint_state, observation, prototype, small_frame,
-    truth,
-)
 from escher.schemas import codec, keys
 from escher.schemas.messages import (
-    EYES, JOINTS, MAX_ANGLE, MAX_COMMAND, MAX_FLOW, MAX_PIXELS, Category, EyeTruth, FelDiagnostics, Frame,
-    GroundTruth, JointCommand, JointReading, JointState, Prototype, TargetObservation,
+    EYES,
+    JOINTS,
+    MAX_ANGLE,
+    MAX_COMMAND,
+    MAX_FLOW,
+    MAX_PIXELS,
+    Category,
+    EyeTruth,
+    FelDiagnostics,
+    Frame,
+    GroundTruth,
+    JointCommand,
+    JointReading,
+    JointState,
+    Prototype,
+    TargetObservation,
 )
-from fuzz_harness import Running, fuzz, interleave
 
 pytestmark = pytest.mark.timeout(300)
 

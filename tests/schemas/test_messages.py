@@ -11,8 +11,21 @@ from escher.errors import DecodeError
 from escher.schemas import codec, keys
 from escher.schemas.export import export, json_schema
 from escher.schemas.messages import (
-    MESSAGES, Category, Clock, ConfigReply, ConfigRequest, EyeTruth, FelDiagnostics, Frame,
-    GroundTruth, JointCommand, JointReading, JointState, MemoryAnswer, Progress, Prototype,
+    MESSAGES,
+    Category,
+    Clock,
+    ConfigReply,
+    ConfigRequest,
+    EyeTruth,
+    FelDiagnostics,
+    Frame,
+    GroundTruth,
+    JointCommand,
+    JointReading,
+    JointState,
+    MemoryAnswer,
+    Progress,
+    Prototype,
     TargetObservation,
 )
 

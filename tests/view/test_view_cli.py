@@ -6,9 +6,9 @@ import argparse
 from pathlib import Path
 
 import pytest
-from escher.services.view.cli import cmd_view, register
 
 from escher.errors import EscherError
+from escher.services.view.cli import cmd_view, register
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -8,6 +8,9 @@ import math
 
 import numpy as np
 import pytest
+from view_samples import CENTRE, diagnostics, frame, target
+
+from escher.errors import ConfigError
 from escher.services.view.core import (
     GAZE_RGB,
     TARGET_RADIUS,
@@ -20,9 +23,6 @@ from escher.services.view.core import (
     mark_view,
 )
 from escher.services.view.service import ViewOptions
-from view_samples import CENTRE, diagnostics, frame, target
-
-from escher.errors import ConfigError
 
 
 def _mask(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 40) -> np.ndarray:

@@ -17,14 +17,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from escher.schemas import keys
-from escher.schemas.codec import encode
-from escher.services.view.live import FoxgloveView
-from escher.services.view.plots import CAMERAS_PNG, PLOTS_PNG
 from escher_support import Router, free_port, wait_for_token
 from view_samples import diagnostics, frame, target
 
 from escher.errors import EscherError
+from escher.schemas import keys
+from escher.schemas.codec import encode
+from escher.services.view.live import FoxgloveView
+from escher.services.view.plots import CAMERAS_PNG, PLOTS_PNG
 
 pytest.importorskip("websockets")
 from ws_client import watch

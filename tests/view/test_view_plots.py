@@ -6,9 +6,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from view_samples import CENTRE, diagnostics, frame, target
+
 from escher.services.view.core import History, ViewCore
 from escher.services.view.plots import CAMERAS_PNG, PLOTS_PNG, plot_history, write_pngs
-from view_samples import CENTRE, diagnostics, frame, target
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -9,17 +9,17 @@ from typing import Any
 
 import numpy as np
 import pytest
+from view_samples import diagnostics, frame, target
+
+from escher.bus import MemoryBus
+from escher.errors import EscherError
+from escher.node import Node
 from escher.schemas import keys
 from escher.schemas.base import Message
 from escher.schemas.codec import encode
 from escher.services.view.core import TARGET_RGB
 from escher.services.view.plots import CAMERAS_PNG, PLOTS_PNG
 from escher.services.view.service import SERVICE, ViewOptions, run
-from view_samples import diagnostics, frame, target
-
-from escher.bus import MemoryBus
-from escher.errors import EscherError
-from escher.node import Node
 
 HEAD = "viewtest"
 

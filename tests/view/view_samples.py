@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from escher.schemas.messages import FelDiagnostics, Frame, TargetObservation
 
 SIZE = 480

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from escher.services.vision.scenes import Scene
 
 

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from escher.schemas.messages import Frame
 from escher.services.plant.lens import LensModel
 from escher.services.vision.core import BadFrame, VisionConfig, VisionCore, reprocess

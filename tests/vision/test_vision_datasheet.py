@@ -13,14 +13,14 @@ import math
 import threading
 
 import pytest
+
+from escher.bus import MemoryBus
+from escher.node import Node
 from escher.schemas import codec, keys
 from escher.schemas.messages import Frame, TargetObservation
 from escher.services.optics import HeadDescription, LensModel
 from escher.services.vision import service
 from escher.services.vision.scenes import Scene, light, rest_joints
-
-from escher.bus import MemoryBus
-from escher.node import Node
 
 HEAD = "vd"
 OFF = LensModel(magnification=LensModel().magnification * 1.2)

@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+
 from escher.schemas.messages import TargetObservation
 from escher.services.vision.core import VisionCore
 from escher.services.vision.scenes import (

@@ -11,13 +11,13 @@ import threading
 from collections.abc import Iterator
 
 import pytest
+
+from escher.bus import MemoryBus
+from escher.node import Node, query_config
 from escher.schemas import codec, keys
 from escher.schemas.messages import ConfigRequest, Frame, TargetObservation
 from escher.services.vision import service
 from escher.services.vision.scenes import Scene, light, rest_joints
-
-from escher.bus import MemoryBus
-from escher.node import Node, query_config
 
 HEAD = "vt"
 

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from escher.services.vision.core import VisionCore
 from escher.services.vision.scenes import Scene, light, rest_joints
 from escher.services.vision.target import find_target
