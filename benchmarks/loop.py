@@ -223,9 +223,11 @@ def realtime(duration: float, delay: float = 0.0, env: dict[str, str] | None = N
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
         "latency_ms_max": float(lat.max()) if lat.size else None,
         "capture_to_frames_ms_p50": pct(to_frames, 50), "capture_to_frames_ms_p99": pct(to_frames, 99),
-        "frames_to_observations_ms_p50": pct(frames_to_obs, 50), "frames_to_observations_ms_p99": pct(frames_to_obs, 99),
+        "frames_to_observations_ms_p50": pct(frames_to_obs, 50),
+        "frames_to_observations_ms_p99": pct(frames_to_obs, 99),
         "capture_to_observations_ms_p50": pct(to_vision, 50), "capture_to_observations_ms_p99": pct(to_vision, 99),
-        "observations_to_command_ms_p50": pct(vision_to_cmd, 50), "observations_to_command_ms_p99": pct(vision_to_cmd, 99),
+        "observations_to_command_ms_p50": pct(vision_to_cmd, 50),
+        "observations_to_command_ms_p99": pct(vision_to_cmd, 99),
         "frames_without_all_commands": len(frames) - int(lat.size),
         "plant": summary, "peak_rss_mb": peaks,
     }

@@ -101,7 +101,8 @@ def _details(doc: dict[str, Any]) -> list[str]:
     pf = r.get("plant_frame")
     if pf:
         lines.append(f"Plant frame in one process (1 OpenCV thread): {pf['frame_ms']:.2f} ms, of which both eyes' "
-                     f"rendering {pf['render_ms']:.2f} ms, physics + truth + messages {pf['physics_truth_messages_ms']:.2f} ms, "
+                     f"rendering {pf['render_ms']:.2f} ms, "
+                     f"physics + truth + messages {pf['physics_truth_messages_ms']:.2f} ms, "
                      f"encoding {pf['encode_ms']:.3f} ms.")
         lines.append("")
     return lines
@@ -128,7 +129,8 @@ def _realtime_heads(rh: dict[str, Any] | None) -> list[str]:
         per = "; ".join(f"{s['frame_rate_hz']:.2f} / {s['late_share_pct']:g} / {s['answered_pct']:g}"
                         for s in run["heads"].values())
         lines.append(f"| {n} | {'yes' if run['held'] else '**no**'} | {per} | {run['load_average_start'][0]:.2f} | "
-                     f"{run['machine_busy_cores']} | {run.get('own_cores', '–')} | {run['others_busy_cores_at_most']} | "
+                     f"{run['machine_busy_cores']} | {run.get('own_cores', '–')} | "
+                     f"{run['others_busy_cores_at_most']} | "
                      f"{run['stolen_cores']} |")
     lines.append("")
     held = f"heads held in realtime: {rh['held']}"
@@ -175,7 +177,8 @@ def render(doc: dict[str, Any]) -> str:
          f"eclipse-zenoh {m['zenoh']}, pydantic {m['pydantic']}, pybullet {m['pybullet']}"),
         (f"- load average (1, 5, 15 min) at start {', '.join(f'{x:.2f}' for x in m['load_average_start'])}, "
          f"at end {', '.join(f'{x:.2f}' for x in m.get('load_average_end', []))}"),
-        f"- OPENBLAS_CORETYPE={m['openblas_coretype']}; git {m['git_commit']}{' (with local changes)' if m['git_dirty'] else ''}",
+        f"- OPENBLAS_CORETYPE={m['openblas_coretype']}; git {m['git_commit']}"
+        f"{' (with local changes)' if m['git_dirty'] else ''}",
         *[f"- `{name}` measured separately (--merge): {x['date']}, load average at start "
           f"{', '.join(f'{v:.2f}' for v in x['load_average_start'])}, at end "
           f"{', '.join(f'{v:.2f}' for v in x['load_average_end'])}; git {x['git_commit']}"

@@ -178,8 +178,9 @@ def profile(frames: int, top: int = 12) -> dict[str, object]:
         st = pstats.Stats(prof, stream=io.StringIO())
         total = st.total_tt
         rows = []
-        for (file, line, fn), (cc, nc, tt, ct, _) in sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:n]:
-            where = fn if file == "~" else f"{file.split('/site-packages/')[-1].replace('/work/main/', '')}:{line}({fn})"
+        for (file, line, fn), (_cc, nc, tt, ct, _) in sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:n]:
+            short = file.split('/site-packages/')[-1].replace('/work/main/', '')
+            where = fn if file == "~" else f"{short}:{line}({fn})"
             rows.append({"function": where, "calls_per_frame": round(nc / frames, 2),
                          "own_ms_per_frame": round(1e3 * tt / frames, 3), "share_pct": round(100 * tt / total, 1),
                          "cumulative_ms_per_frame": round(1e3 * ct / frames, 3)})

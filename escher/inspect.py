@@ -63,7 +63,8 @@ def topics(bus: Bus, keyexpr: str, window: float, out: TextIO = sys.stdout) -> d
         e = stats[key]
         rate = e["count"] / window
         e["rate"] = rate
-        print(f"{key:<{width}}  {e['schema']:<26} {e['count']:>6} {rate:>8.1f} {e['bytes'] / 1024 / window:>9.1f}", file=out)
+        print(f"{key:<{width}}  {e['schema']:<26} {e['count']:>6} {rate:>8.1f} {e['bytes'] / 1024 / window:>9.1f}",
+              file=out)
     for token in tokens:
         print(f"{token:<{width}}  {'(liveliness token)':<26}", file=out)
     return stats
@@ -98,7 +99,7 @@ def hz(bus: Bus, keyexpr: str, window: float, out: TextIO = sys.stdout) -> dict[
     result = {}
     for key in sorted(arrivals):
         times = arrivals[key]
-        gaps = [b - a for a, b in zip(times, times[1:])]
+        gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
         if not gaps:
             result[key] = {"count": len(times), "rate": 0.0, "mean_s": 0.0, "std_s": 0.0, "min_s": 0.0, "max_s": 0.0}
         else:

@@ -111,9 +111,9 @@ KEY_FIELDS: tuple[tuple[str, str], ...] = (
 def _chunks(pattern: str, relative_key: str) -> list[str] | None:
     """The chunks of ``relative_key`` that match the pattern's ``*``s, or None if it does not match."""
     pat, parts = pattern.split("/"), relative_key.split("/")
-    if len(pat) != len(parts) or not all(p == "*" or p == k for p, k in zip(pat, parts)):
+    if len(pat) != len(parts) or not all(p == "*" or p == k for p, k in zip(pat, parts, strict=True)):
         return None
-    return [k for p, k in zip(pat, parts) if p == "*"]
+    return [k for p, k in zip(pat, parts, strict=True) if p == "*"]
 
 
 def schema_for(relative_key: str) -> type[Message] | None:

@@ -181,7 +181,8 @@ class TargetObservation(Message):
     ego_flow: FlowVec = Field((0.0, 0.0), description="self-motion flow at the centre, px/s")
     features: int = Field(0, ge=0, description="flow features tracked")
     inlier_ratio: float = Field(0.0, ge=0.0, le=1.0)
-    error_deg: Annotated[tuple[Degrees, Degrees], Lax] | None = Field(None, description="error in degrees: display and scoring only")
+    error_deg: Annotated[tuple[Degrees, Degrees], Lax] | None = Field(
+        None, description="error in degrees: display and scoring only")
 
     @model_validator(mode="after")
     def _seen_has_centroid(self) -> "TargetObservation":

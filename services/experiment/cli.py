@@ -163,7 +163,8 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
         names += memory_figures
     previous = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
     wall = wall_s if wall_s is not None else previous.get("meta", {}).get("wall_s") or math.nan
-    meta = {"seeds": len(per_seed), "quick": meta_plan["quick"], "runs": sum(len(r) for r in meta_plan["runs"].values()),
+    meta = {"seeds": len(per_seed), "quick": meta_plan["quick"],
+            "runs": sum(len(r) for r in meta_plan["runs"].values()),
             "memory": bool(meta_plan.get("memory")),
             "commit": (out / "commit.txt").read_text().strip() if (out / "commit.txt").is_file() else None,
             "wall_s": wall, "sim_s": sim_s, "figures": names}
@@ -207,7 +208,8 @@ def cmd_stability(args: argparse.Namespace) -> int:
     (out / "stability.json").write_text(json.dumps(report.jsonable(
         {"phases": PHASES_FILE.read_text(), "quick": args.quick, "commit": _commit(), "seeds": results}),
         indent=1, allow_nan=False))
-    (out / "stability.md").write_text(markdown(results, args.quick) + f"\n![{figure(results, out / 'stability_curve.png')}]"
+    (out / "stability.md").write_text(markdown(results, args.quick)
+                                      + f"\n![{figure(results, out / 'stability_curve.png')}]"
                                       "(stability_curve.png)\n")
     print(f"results: {out / 'stability.md'}, {out / 'stability.json'}")
     return 0

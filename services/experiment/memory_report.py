@@ -28,10 +28,13 @@ GOALS = {  # section, metric, label, paper, goal, comparison
         ("novelty", "novel_flagged_share", "A kind never trained flagged as novel", "described", 0.9, "ge"),
         ("novelty", "known_flagged_share", "Held-out known gestures flagged as novel", "—", None, None),
         ("novelty", "qe_ratio_novel_over_known", "Quantisation error, novel / known", "—", None, None),
-        ("imitation", "correlation_typical_median", "Imitation: reproduced vs typical motion (r)", "described", 0.9, "ge"),
+        ("imitation", "correlation_typical_median", "Imitation: reproduced vs typical motion (r)", "described",
+         0.9, "ge"),
         ("imitation", "correlation_prototype_median", "Imitation: reproduced vs prototype played (r)", "—", None, None),
-        ("stability_memory", "after_over_before_median", "Tracking after / before a discontinuity, with memory", "—", 1.1, "le"),
-        ("stability_none", "after_over_before_median", "Tracking after / before a discontinuity, without", "—", None, None),
+        ("stability_memory", "after_over_before_median", "Tracking after / before a discontinuity, with memory", "—",
+         1.1, "le"),
+        ("stability_none", "after_over_before_median", "Tracking after / before a discontinuity, without", "—",
+         None, None),
     ],
 }
 QUICK_GOALS = {("recognition", "gestures"): 8.0}  # quick runs: at least 8 held-out gestures

@@ -101,7 +101,7 @@ def majority(m: SensorimotorMap, labels: list[str]) -> dict[int, str]:
     found = m.pattern_classes()
     out = {}
     for c in m.classes:
-        mine = [l for l, f in zip(labels, found, strict=True) if f == c]
+        mine = [lab for lab, f in zip(labels, found, strict=True) if f == c]
         if mine:
             out[c] = max(sorted(set(mine)), key=mine.count)
     return out
@@ -204,7 +204,8 @@ def imitation(run: MemoryRunData, n: int = 50) -> dict[str, object]:
             continue
         moved = _displacement(data, a, b, n)
         played = {p.joint: np.concatenate([[0.0], np.cumsum(p.values) / 30]) for p in protos}
-        commanded = np.concatenate([np.interp(np.linspace(0, length, n), np.arange(length + 1), played.get(j, np.zeros(length + 1)))
+        commanded = np.concatenate([np.interp(np.linspace(0, length, n), np.arange(length + 1),
+                                              played.get(j, np.zeros(length + 1)))
                                     for j in JOINTS])
         c = protos[0].class_id
         rows.append({"frame": frame, "class_id": c,
@@ -231,7 +232,7 @@ def stability(data: RunData) -> dict[str, float]:
               for e in ("left", "right")]
         both = np.concatenate(sq)
         per.append(float(np.sqrt(np.mean(both))) if both.size else math.nan)
-    ratios = [b / a for a, b in zip(per, per[1:]) if math.isfinite(a) and math.isfinite(b) and a > 0]
+    ratios = [b / a for a, b in zip(per, per[1:], strict=False) if math.isfinite(a) and math.isfinite(b) and a > 0]
     return {"gestures": float(len(per)), "rms_px_median": float(np.nanmedian(per)) if per else math.nan,
             "after_over_before_median": float(np.median(ratios)) if ratios else math.nan,
             "after_over_before_max": float(np.max(ratios)) if ratios else math.nan,

@@ -126,7 +126,8 @@ def _learned(by: Mapping[str, Run], data: Mapping[str, RunData], learner: str) -
         "saccade_20deg_frames": _median([a.frames["right"] for a in near20]),
         "saccade_20deg_floor": _median([a.floor["right"] for a in near20]),
         "saccade_20deg_n": float(len(near20)),
-        "saccade_20deg_vertical_share": float(np.mean([not a.mostly_horizontal for a in near20])) if near20 else math.nan,
+        "saccade_20deg_vertical_share": (float(np.mean([not a.mostly_horizontal for a in near20])) if near20
+                                         else math.nan),
         "never_acquired_left": float(sum(not math.isfinite(a.frames["left"]) for a in acq)),
         "never_acquired_right": float(sum(not math.isfinite(a.frames["right"]) for a in acq)),
         "first_step_gain_right": _median([a.first_gain for a in acq]),
@@ -165,7 +166,8 @@ def _learned(by: Mapping[str, Run], data: Mapping[str, RunData], learner: str) -
         pend = rms_px(data[f"{prefix}_pendulum"], ("left", "right"), op.score_from_s)
         oracle.update({
             f"{prefix}_fixation_rms_px": fix, f"{prefix}_pendulum_rms_px": pend,
-            f"{prefix}_fixation_residual_rms_deg": residual_deg(data[f"{prefix}_fixation"], "right", of.score_from_s)[1],
+            f"{prefix}_fixation_residual_rms_deg": residual_deg(data[f"{prefix}_fixation"], "right",
+                                                                of.score_from_s)[1],
             f"learned_over_{prefix}_fixation": m["fixation"]["rms_px_right"] / fix,
             f"learned_over_{prefix}_pendulum": table["panon_neural"] / pend,
         })
@@ -380,7 +382,8 @@ def figures(runs: list[Run], data: Mapping[str, RunData], out: Path, learner: st
     fig, ax = plt.subplots(figsize=(7.5, 3.8))
     for eye, style in (("left", "--"), ("right", "-")):
         times, power = error_power(fx, eye)
-        ax.semilogy(times, power, style, label=f"{eye} eye ({'linear reflex' if eye == 'left' else 'adaptive'}), 1 s windows")
+        ax.semilogy(times, power, style,
+                    label=f"{eye} eye ({'linear reflex' if eye == 'left' else 'adaptive'}), 1 s windows")
     helps = helps_from(fx)
     if math.isfinite(helps):
         ax.axvline(helps, color="tab:green", lw=0.8, label=f"network helps from {helps:.1f} s")
@@ -447,7 +450,8 @@ def figures(runs: list[Run], data: Mapping[str, RunData], out: Path, learner: st
     a1.legend(loc="upper right", fontsize=7)
     a1.set_title(f"Fig 6: pan released at the black line{who}")
     a2.semilogy(co.t, np.degrees(period2_amplitude(co.q["pan"])) + 1e-4, lw=0.8, label="pan")
-    a2.semilogy(co.t, np.degrees(period2_amplitude(co.q["pan"] + verg)) + 1e-4, lw=0.8, label="gaze (pan + mean vergence)")
+    a2.semilogy(co.t, np.degrees(period2_amplitude(co.q["pan"] + verg)) + 1e-4, lw=0.8,
+                label="gaze (pan + mean vergence)")
     a2.axhline(VIBRATION_DEG, color="grey", lw=0.6, label="0.1°")
     a2.set_ylabel("period-2 vibration\namplitude (deg)")
     a2.legend(loc="upper right", fontsize=7)

@@ -302,8 +302,10 @@ def coordination(data: RunData, release_s: float, window_s: float = 1.0,
     w = data.t >= release_s
     vp, vv, vg = (lowpass_velocity(x, data.period)[w] for x in (pan, verg, gaze))
     ok = ~(np.isnan(vp) | np.isnan(vv))
-    corr = float(np.corrcoef(vp[ok], vv[ok])[0, 1]) if ok.sum() > 10 and np.std(vp[ok]) > 0 and np.std(vv[ok]) > 0 else math.nan
-    share = float(np.cov(vp[ok], vg[ok])[0, 1] / np.var(vg[ok], ddof=1)) if ok.sum() > 10 and np.var(vg[ok]) > 0 else math.nan
+    corr = (float(np.corrcoef(vp[ok], vv[ok])[0, 1]) if ok.sum() > 10 and np.std(vp[ok]) > 0 and np.std(vv[ok]) > 0
+            else math.nan)
+    share = (float(np.cov(vp[ok], vg[ok])[0, 1] / np.var(vg[ok], ddof=1)) if ok.sum() > 10 and np.var(vg[ok]) > 0
+             else math.nan)
     pw, gw = pan[w], gaze[w]
     fin = np.isfinite(pw) & np.isfinite(gw)
     drift = math.nan
@@ -317,7 +319,8 @@ def coordination(data: RunData, release_s: float, window_s: float = 1.0,
     # counter-vibration of pan and the eyes drives towards −1 whatever the coordination.
     raw_p, raw_v = np.diff(pan)[w[1:]], np.diff(verg)[w[1:]]
     raw_ok = ~(np.isnan(raw_p) | np.isnan(raw_v))
-    raw = float(np.corrcoef(raw_p[raw_ok], raw_v[raw_ok])[0, 1]) if raw_ok.sum() > 10 and np.std(raw_p[raw_ok]) > 0 else math.nan
+    raw = (float(np.corrcoef(raw_p[raw_ok], raw_v[raw_ok])[0, 1]) if raw_ok.sum() > 10 and np.std(raw_p[raw_ok]) > 0
+           else math.nan)
     return {
         "transient_s": transient,
         "pan_vibration_first_5s_deg": first_pan, "pan_vibration_last_5s_deg": last_pan,

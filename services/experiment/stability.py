@@ -73,7 +73,7 @@ def run_stability(out: Path, seed: int, quick: bool, port: int) -> dict:
     from .memory_stack import execute_memory
 
     ck = out / f"seed{seed}" / "checkpoints"
-    for arm, runs in stability_plan(seed, quick).items():
+    for runs in stability_plan(seed, quick).values():
         for mr in runs:
             resume = ck / mr.run.resume_from if mr.run.resume_from else None
             execute_memory(mr, out / f"seed{seed}" / mr.name, port, f"s{seed}-{mr.name.replace('_', '-')}",
@@ -105,7 +105,8 @@ def score_arm(a_end, c) -> dict[str, object]:
     """Error in (c) against the end of (a) (``a_end``: the same gestures as (c))."""
     end_a, ec = gesture_errors(a_end), gesture_errors(c)
     first_c = ec[: max(1, len(ec) // 3)]
-    return {"curve_a_end": end_a,"gestures_a_end": len(end_a), "gestures_c": len(ec), "rms_end_of_a": _rms(end_a), "rms_c": _rms(ec),
+    return {"curve_a_end": end_a, "gestures_a_end": len(end_a), "gestures_c": len(ec), "rms_end_of_a": _rms(end_a),
+            "rms_c": _rms(ec),
             "c_over_end_of_a": _rms(ec) / _rms(end_a) if _rms(end_a) > 0 else math.nan,
             "first_third_of_c_over_end_of_a": _rms(first_c) / _rms(end_a) if _rms(end_a) > 0 else math.nan,
             "curve_c": ec}

@@ -184,7 +184,8 @@ class MemoryCore:
                 "reproduced": self.reproduced, "skipped": self.skipped,
                 "frames": [m.frames for m in self.motor], "scales": [m.scale for m in self.motor],
                 "spans": [[m.start, m.end] for m in self.motor]}
-        shapes = np.array([m.shape for m in self.motor]) if self.motor else np.zeros((0, len(self.params.joints), self.spec.detail))
+        shapes = (np.array([m.shape for m in self.motor]) if self.motor
+                  else np.zeros((0, len(self.params.joints), self.spec.detail)))
         with atomic_writer(Path(path)) as f:
             np.savez(f, meta=np.array(json.dumps(meta)), shapes=shapes, **self.map.state())
 

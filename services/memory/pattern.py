@@ -157,7 +157,7 @@ def displacement(values: np.ndarray, kinds: list[str], dt: np.ndarray) -> np.nda
         out = np.concatenate([[0.0], np.cumsum(rates[:-1] * dt)])
         return out
     held = values.copy()
-    last = next((v for v, k in zip(values, kinds) if k != "hold"), 0.0)
+    last = next((v for v, k in zip(values, kinds, strict=False) if k != "hold"), 0.0)
     for i, k in enumerate(kinds):
         if k == "hold":
             held[i] = last

@@ -295,7 +295,8 @@ class SensorimotorMap:
                 mine = np.isin(flat, hit[labels == c])
                 votes = old[mine][old[mine] >= 0]
                 ids, n = np.unique(votes, return_counts=True) if votes.size else (np.zeros(0, int), [])
-                new_id = next((int(i) for i in ids[np.argsort(-np.asarray(n), kind="stable")] if int(i) not in taken), None)
+                new_id = next((int(i) for i in ids[np.argsort(-np.asarray(n), kind="stable")] if int(i) not in taken),
+                              None)
                 if new_id is None:
                     new_id, self._next_class = self._next_class, self._next_class + 1
                 taken.add(new_id)

@@ -69,7 +69,8 @@ def make_texture(config: BackgroundConfig) -> np.ndarray:
         pad = 3
         grid = np.concatenate([grid[:, -pad:], grid, grid[:, :pad]], axis=1)  # periodic in longitude
         cw, ch = w / gw, h / gh
-        big = cv2.resize(grid, (int(round((gw + 2 * pad) * cw)), int(round((gh + 2) * ch))), interpolation=cv2.INTER_CUBIC)
+        big = cv2.resize(grid, (int(round((gw + 2 * pad) * cw)), int(round((gh + 2) * ch))),
+                         interpolation=cv2.INTER_CUBIC)
         x0, y0 = int(round(pad * cw)), int(round(ch))
         acc += math.sqrt(cell) * big[y0 : y0 + h, x0 : x0 + w]
     acc = (acc - acc.mean()) / (acc.std() + 1e-9)

@@ -55,7 +55,8 @@ class RenderConfig(BaseModel):
 class Renderer:
     """Forms both eyes' images; construct once (it builds the panorama and ray tables)."""
 
-    def __init__(self, lens: LensModel | None = None, config: RenderConfig | None = None, texture: np.ndarray | None = None):
+    def __init__(self, lens: LensModel | None = None, config: RenderConfig | None = None,
+                 texture: np.ndarray | None = None):
         self.lens = lens or LensModel()
         self.config = config or RenderConfig()
         self.background = PanoramaBackground(self.lens, self.config.background, texture)

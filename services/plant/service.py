@@ -35,7 +35,8 @@ from .stimuli import FixedLight, Scenario, SmoothLight
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", metavar="FILE", help="scenario file (YAML or JSON); default: a smoothly moving light")
+    parser.add_argument("--scenario", metavar="FILE",
+                        help="scenario file (YAML or JSON); default: a smoothly moving light")
     parser.add_argument("--stimulus", choices=["smooth_light", "fixed_light"],
                         help="a built-in stimulus instead of a scenario file")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -102,8 +103,9 @@ class _Publishers:
     own, in order, so the plant's loop, and the watchdog in it, never waits for a put (a
     congested link, a router that does not read): at most :data:`OUTBOX` batches wait
     (a frame's clock, joints and images are one, its ground truth another), and a batch
-    that finds the outbox full is not published, and is counted (``unsent``). In lockstep the loop puts them itself, as the frame's answers are what
-    it waits for next (no put blocks: every publisher drops towards a stuck reader)."""
+    that finds the outbox full is not published, and is counted (``unsent``). In lockstep
+    the loop puts them itself, as the frame's answers are what it waits for next (no put
+    blocks: every publisher drops towards a stuck reader)."""
 
     def __init__(self, node: Node, realtime: bool) -> None:
         self.clock = node.publisher(keys.CLOCK, Clock)

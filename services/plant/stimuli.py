@@ -177,7 +177,8 @@ class Stimulus:
 
 
 def _direction(azimuth: float, elevation: float) -> np.ndarray:
-    return np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
+    return np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth),
+                     math.sin(elevation)])
 
 
 class FixedLightStimulus(Stimulus):

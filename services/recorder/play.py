@@ -85,7 +85,7 @@ def _play_once(paths: Sequence[Path], reports: Iterable[Report], publish: Publis
                result: PlayResult) -> None:
     first: int | None = None
     start = 0.0
-    for path, report in zip(paths, reports):
+    for path, report in zip(paths, reports, strict=True):
         for message in read_messages(path, report, settings.keys):
             if stop.is_set():
                 return

@@ -180,7 +180,8 @@ def read_messages(path: Path, report: Report, keys: Iterable[str] | None = None)
                 report.problems.append(f"{key} frame {record.sequence}: image unreadable ({exc}); skipped")
             continue
         if other is not None:
-            report.problems.append(f"{key}: frame {other[0]} has no {'header' if other[3] == ROLE_IMAGE else 'image'}; skipped")
+            missing = 'header' if other[3] == ROLE_IMAGE else 'image'
+            report.problems.append(f"{key}: frame {other[0]} has no {missing}; skipped")
         pending[key] = (record.sequence, record.log_time, bytes(record.data), role)
     for key, (seq, _, _, role) in pending.items():
         report.problems.append(f"{key}: frame {seq} has no {'header' if role == ROLE_IMAGE else 'image'}; skipped")

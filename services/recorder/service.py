@@ -31,7 +31,8 @@ from .core import DEFAULT_CHUNK, DEFAULT_FILE_BYTES, DEFAULT_TOTAL_BYTES, RETRY_
 CAP_HELP = (f"On disk a recording is capped by default: a file is closed at {DEFAULT_FILE_BYTES // 2**20} MiB "
             f"(--max-bytes), and a recording's files together stay within "
             f"{DEFAULT_TOTAL_BYTES // 2**30} GiB (--max-total-bytes): the oldest are deleted to make room "
-            "for a new file, as rosbag2's --max-bag-size and circular logging do. A write error (a read-only folder, a full disk) is logged in one line, "
+            "for a new file, as rosbag2's --max-bag-size and circular logging do. "
+            "A write error (a read-only folder, a full disk) is logged in one line, "
             f"the messages meanwhile counted as unwritten, and retried with a new file every {RETRY_S:g} s.")
 
 

@@ -44,7 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                       help="most camera images a second sent to Foxglove (default 10)")
     png = p.add_argument_group("PNG")
     png.add_argument("--png", type=Path, metavar="DIR", help="write view_cameras.png and view_plots.png into DIR")
-    png.add_argument("--every", type=positive_float, default=1.0, metavar="S", help="rewrite the PNGs every S s (default 1)")
+    png.add_argument("--every", type=positive_float, default=1.0, metavar="S",
+                     help="rewrite the PNGs every S s (default 1)")
     png.add_argument("--once", action="store_true",
                      help="write the PNGs once both eyes have a frame and an observation, then exit")
     p.add_argument("--window", type=positive_float, default=10.0, metavar="S",

@@ -246,7 +246,7 @@ class ViewCore:
     def on_target(self, obs: TargetObservation) -> None:
         self.targets[obs.eye] = obs
         seen = obs.seen and obs.centroid is not None
-        for axis, value in zip("xy", obs.error):
+        for axis, value in zip("xy", obs.error, strict=True):
             self.history.add(error_series(obs.eye, axis), obs.t, value if seen else math.nan)
 
     def on_diagnostics(self, diag: FelDiagnostics) -> None:

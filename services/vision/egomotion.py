@@ -106,7 +106,7 @@ def slot_layout(lens: LensModel, rings: tuple[int, int], per_ring: tuple[int, in
     counts = [per_ring[0]] * nf + [per_ring[1]] * npf
     first = radii[0] if len(radii) else lens.r0
     anchors, cells = [(cx, cy)], [0.5 * first]
-    for j, (r, n) in enumerate(zip(radii, counts)):
+    for j, (r, n) in enumerate(zip(radii, counts, strict=False)):
         gaps = [g for g in (r - (radii[j - 1] if j else 0.0), (radii[j + 1] - r) if j + 1 < len(radii) else None)
                 if g is not None]
         cell = 0.5 * min(*gaps, 2.0 * math.pi * r / n)

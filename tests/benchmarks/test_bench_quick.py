@@ -40,7 +40,8 @@ def test_quick_bench_reports_every_figure(tmp_path):
     # Measured in --quick: everything except three heads, crossing hosts and (while it is
     # not built) the memory service.
     unmeasured = {n for n, f in doc["figures"].items() if f["value"] is None}
-    assert {"scaling_heads", "crossing_hosts"} <= unmeasured <= {"memory_recognition", "scaling_heads", "crossing_hosts"}
+    assert {"scaling_heads", "crossing_hosts"} <= unmeasured <= {"memory_recognition", "scaling_heads",
+                                                                  "crossing_hosts"}
     assert doc["figures"]["scaling_heads"]["per_head"].keys() >= {"1", "2"}
     report = out.with_suffix(".md").read_text()
     assert "| figure | ESCHeR | goal | measured | met? |" in report

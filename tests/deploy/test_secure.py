@@ -196,8 +196,8 @@ def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() 
     assert allowed("memory", "liveliness_token") == {"escher/*/alive/memory", "escher/*/lockstep/memory/memory",
                                                      "escher/*/memory/**/@adv/**"}
     # Replies: its config, and the history its publishers keep of its own keys.
-    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set", "escher/*/plant/progress",
-                                         "escher/*/plant/**", "escher/*/clock",
+    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set",
+                                         "escher/*/plant/progress", "escher/*/plant/**", "escher/*/clock",
                                          "escher/*/plant/**/@adv/**", "escher/*/clock/@adv/**"}
     assert allowed("vision", "reply") >= {"escher/*/vision/**"}
     assert allowed("view", "reply") == {"escher/*/view/config", "escher/*/view/config/set",

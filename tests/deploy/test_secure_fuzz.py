@@ -140,7 +140,7 @@ def puts(draw):
         qs = draw(st.lists(st.floats(-1.0, 1.0), min_size=len(JOINTS), max_size=len(JOINTS)))
 
         def make(s: JointState) -> bytes:
-            joints = {j: r.model_copy(update={"q": q}) for (j, r), q in zip(s.joints.items(), qs)}
+            joints = {j: r.model_copy(update={"q": q}) for (j, r), q in zip(s.joints.items(), qs, strict=True)}
             return encode(s.model_copy(update={"frame": s.frame + offset, "joints": joints}))
         return "plant/joints", make
     if what == "command":

@@ -19,7 +19,8 @@ def commands(stack: dict) -> dict[str, str]:
 def test_a_run_on_escher_s_head_names_no_head_anywhere(tmp_path):
     for run in plan(0, quick=True):
         assert head_files(run) == {}
-        assert not any("--head-file" in c for c in commands(compose(run, tmp_path, 7447, "h", tmp_path / "ck")).values())
+        stack = compose(run, tmp_path, 7447, "h", tmp_path / "ck")
+        assert not any("--head-file" in c for c in commands(stack).values())
         dumped = run.model_dump(mode="json")
         assert "datasheet" not in dumped and "head" not in dumped["scenario"]
 

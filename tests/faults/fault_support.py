@@ -98,8 +98,8 @@ class HeadStack:
         (self.root / "scenario.json").write_text(self.run.scenario.model_dump_json(indent=2))
         for name, body in stack["services"].items():
             body["restart"] = "on-failure"
-            body.setdefault("x-escher", {}).update(backoff_seconds=self.backoff, backoff_max_seconds=max(1.0, self.backoff),
-                                                   max_restarts=5)
+            body.setdefault("x-escher", {}).update(backoff_seconds=self.backoff,
+                                                   backoff_max_seconds=max(1.0, self.backoff), max_restarts=5)
             if name in CONTROLLERS.values():
                 body["command"] += f" --checkpoint-every {self.checkpoint_every}"
                 joint = next(j for j, n in CONTROLLERS.items() if n == name)
@@ -267,8 +267,13 @@ def load_series(paths: list[Path]) -> Series:
         messages += [decode_any(rec.payload) for rec in read_messages(path, report)]
         reports.append(report)
     n = 1 + max((m.frame for m in messages if isinstance(m, (GroundTruth, JointState))), default=-1)
-    nan = lambda: np.full(n, np.nan)
-    false = lambda: np.zeros(n, bool)
+
+    def nan() -> np.ndarray:
+        return np.full(n, np.nan)
+
+    def false() -> np.ndarray:
+        return np.zeros(n, bool)
+
     s = Series(frames=n, t=np.arange(n) / 30.0, truth=false(), vertical={e: nan() for e in EYES},
                ecc={e: nan() for e in EYES}, q={j: nan() for j in JOINTS}, held={j: false() for j in JOINTS},
                commanded={j: false() for j in JOINTS}, weight_norm={j: nan() for j in JOINTS},

@@ -121,7 +121,10 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
     rec0 = recovery(ref_error, f1, a1, min(f2, reference.frames))
     assert np.array_equal(ref_error[:f1], error[:f1]), "lockstep: the same run up to the fault"
     after = slice(a1, a1 + 150)  # the 5 s after the controller is back
-    rms = lambda e: float(np.sqrt(np.nanmean(e[after] ** 2)))
+
+    def rms(e: np.ndarray) -> float:
+        return float(np.sqrt(np.nanmean(e[after] ** 2)))
+
     apart = float(np.nanmax(np.abs(error[after] - ref_error[after])))
     report = "; ".join(
         f"{what}: held over frames {f}..{a} ({(a - f) / 30:.1f} s), peak {r.peak:.1f} deg; back in the "

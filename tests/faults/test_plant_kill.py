@@ -13,7 +13,7 @@ import threading
 
 import numpy as np
 import pytest
-from fault_support import HeadStack, Probe, load_series
+from fault_support import HeadStack, Probe, Series, load_series
 
 from escher.node import query_config
 from escher.schemas.codec import decode
@@ -89,7 +89,10 @@ def test_a_killed_plant_is_restarted_and_the_learned_controllers_track_its_new_r
     # light from the same start, tracked better than when they started from nothing
     # (after the first second, which both spend acquiring the light from the rest pose).
     after = slice(30, int(AGAIN_S * 30))
-    early = lambda s: float(np.sqrt(np.nanmean(_error(s)[after] ** 2)))
+
+    def early(s: Series) -> float:
+        return float(np.sqrt(np.nanmean(_error(s)[after] ** 2)))
+
     print(f"plant restart: RMS eccentricity from 1 s to {AGAIN_S:.0f} s, first run "
           f"{early(first):.2f} deg (learning from nothing), second run {early(second):.2f} deg "
           f"(with what it learned)")

@@ -99,7 +99,10 @@ def test_a_killed_recorder_loses_nothing_publishers_keep_and_goes_on(stack: Head
     assert not late, f"{len(late)} messages published after the restart never recorded, e.g. {late[0][0]}"
     assert not set(life1) & set(life2), "written twice"
     outage = heard[len(received):restarted_at]
-    frames = lambda items: sum(k.endswith("/clock") for k, _ in items)
+
+    def frames(items: list[tuple[str, bytes]]) -> int:
+        return sum(k.endswith("/clock") for k, _ in items)
+
     print(f"recorder kill: {len(life1)} messages survived in run_000.mcap; its open chunk held "
           f"{len(lost)} messages ({lost_bytes} B of a {CHUNK} B chunk); {len(outage)} messages "
           f"({frames(outage)} frames) were published before ps saw the new life healthy; "

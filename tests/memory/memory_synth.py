@@ -43,7 +43,8 @@ def stream(n: int, seed: int = 0, kinds: tuple[str, ...] = KINDS, noise: float =
         nonlocal k
         cmd = {"pan": 0.0, "tilt": tilt + noise * rng.normal(), "vergence_left": vl + noise * rng.normal(),
                "vergence_right": vr + noise * rng.normal()}
-        kind = {"pan": "hold", **{j: "position" if seen else "hold" for j in ("tilt", "vergence_left", "vergence_right")}}
+        kind = {"pan": "hold",
+                **{j: "position" if seen else "hold" for j in ("tilt", "vergence_left", "vergence_right")}}
         frames.append(FrameSample(frame=k, t=k / 30, seen=seen, command=cmd, kind=kind, flow=flow))
         k += 1
 

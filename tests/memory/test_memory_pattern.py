@@ -39,10 +39,12 @@ def test_short_dropouts_stay_inside_a_gesture_and_blips_are_ignored():
 
 def test_displacement_of_position_and_velocity_commands():
     dt = np.full(3, 0.1)
-    np.testing.assert_allclose(displacement(np.array([1.0, 1.2, 0.0, 1.5]), ["position", "position", "hold", "position"], dt),
-                               [0.0, 0.2, 0.2, 0.5])
-    np.testing.assert_allclose(displacement(np.array([1.0, 2.0, 9.0, 1.0]), ["velocity", "velocity", "hold", "velocity"], dt),
-                               [0.0, 0.1, 0.3, 0.3])
+    np.testing.assert_allclose(
+        displacement(np.array([1.0, 1.2, 0.0, 1.5]), ["position", "position", "hold", "position"], dt),
+        [0.0, 0.2, 0.2, 0.5])
+    np.testing.assert_allclose(
+        displacement(np.array([1.0, 2.0, 9.0, 1.0]), ["velocity", "velocity", "hold", "velocity"], dt),
+        [0.0, 0.1, 0.3, 0.3])
 
 
 def test_resample_keeps_the_ends_and_gives_n_points():

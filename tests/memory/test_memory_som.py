@@ -22,7 +22,7 @@ def adjusted_rand(a: list, b: list) -> float:
 
     a_ids, b_ids = {x: i for i, x in enumerate(dict.fromkeys(a))}, {x: i for i, x in enumerate(dict.fromkeys(b))}
     table = np.zeros((len(a_ids), len(b_ids)), int)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         table[a_ids[x], b_ids[y]] += 1
     index = sum(comb(int(v), 2) for v in table.ravel())
     ra, rb = sum(comb(int(v), 2) for v in table.sum(1)), sum(comb(int(v), 2) for v in table.sum(0))
@@ -70,10 +70,11 @@ def test_four_synthetic_classes_emerge_and_held_out_gestures_are_recognised():
     found = m.pattern_classes()
     assert len(m.classes) == 4
     assert adjusted_rand(labels, list(found)) > 0.9
-    majority = {c: max(set(labels), key=[l for l, f in zip(labels, found) if f == c].count) for c in m.classes}
+    majority = {c: max(set(labels), key=[lab for lab, f in zip(labels, found, strict=True) if f == c].count)
+                for c in m.classes}
     test, truth = patterns(40, seed=6)
     ids = [m.identify(x) for x in test]
-    accuracy = np.mean([i.class_id is not None and majority[i.class_id] == t for i, t in zip(ids, truth)])
+    accuracy = np.mean([i.class_id is not None and majority[i.class_id] == t for i, t in zip(ids, truth, strict=True)])
     assert accuracy >= 0.95
     assert np.mean([i.membership for i in ids]) > 0.9
 
@@ -86,7 +87,7 @@ def test_novel_patterns_have_a_larger_quantisation_error():
     for x in data:
         m.learn(x)
     novel, _ = patterns(20, seed=10)
-    circ = [x for x, k in zip(*patterns(20, seed=10)) if k == "circular"]
+    circ = [x for x, k in zip(*patterns(20, seed=10), strict=True) if k == "circular"]
     known = [m.identify(x).quantisation_error for x in data[-10:]]
     assert np.median([m.identify(x).quantisation_error for x in circ]) > 2 * np.median(known)
     assert any(m.identify(x).novel for x in circ)
@@ -100,7 +101,7 @@ def test_the_map_stays_plastic_for_a_class_that_comes_late():
     m = SensorimotorMap(first.shape[1], SomParams(seed=0))
     for x in first:
         m.learn(x)
-    circ = np.array([x for x, k in zip(*patterns(40, seed=13)) if k == "circular"])
+    circ = np.array([x for x, k in zip(*patterns(40, seed=13), strict=True) if k == "circular"])
     before = m.quantisation_error(circ)
     for x in circ[: len(circ) // 2]:
         m.learn(x)

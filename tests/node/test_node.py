@@ -35,7 +35,8 @@ def test_malformed_payload_is_counted_and_dropped_while_valid_traffic_continues(
     key = node.key("joint/pan/command")
     sender.put(key, codec.encode(command(0)))
     sender.put(key, b"not json at all")
-    sender.put(key, b'{"schema":"escher.JointCommand","version":1,"t":0,"frame":1,"joint":"pan","kind":"position","value":NaN}')
+    sender.put(key, b'{"schema":"escher.JointCommand","version":1,"t":0,"frame":1,"joint":"pan",'
+                    b'"kind":"position","value":NaN}')
     sender.put(key, codec.encode(command(2)))
     while node.spin_once(0):
         pass

@@ -31,14 +31,17 @@ def test_every_message_type_round_trips(tmp_path: Path):
     got = list(read_messages(path, report))
     assert report.complete and not report.problems and report.stopped is None
     assert [(r.key, r.payload) for r in got] == [(k, codec.encode(m)) for k, m in items]
-    for (key, message), rec in zip(items, got):
+    for (_key, message), rec in zip(items, got, strict=True):
         assert codec.decode_any(rec.payload) == message
         assert rec.schema == message.SCHEMA
 
 
 def test_log_time_is_the_stamp_and_stampless_messages_take_the_latest(tmp_path: Path):
     path = tmp_path / "t.mcap"
-    clock = lambda t, k: Clock(t=t, frame=k, clock="lockstep", period=0.1, wall=5.0)
+
+    def clock(t: float, k: int) -> Clock:
+        return Clock(t=t, frame=k, clock="lockstep", period=0.1, wall=5.0)
+
     items = [(f"escher/{HEAD}/clock", clock(0.0, 0)), (f"escher/{HEAD}/clock", clock(0.1, 1)),
              (f"escher/{HEAD}/x/config", samples()[-1][1]), (f"escher/{HEAD}/clock", clock(0.2, 2))]
     record(path, items)
@@ -85,7 +88,7 @@ def test_the_official_reader_reads_summary_schemas_and_channels(tmp_path: Path):
         assert schemas[name].encoding == "jsonschema"
         assert json.loads(schemas[name].data) == json_schema(cls)  # the pydantic model's own
     assert len(messages) == len(items) + 1  # the frame is an image plus a header
-    for schema, channel, msg in messages:
+    for _schema, channel, msg in messages:
         assert channel.message_encoding == "json"
         json.loads(msg.data)
     topics = {c.topic for c in summary.channels.values()}

@@ -108,7 +108,7 @@ def test_sigkill_loses_at_most_the_open_chunk(router, tmp_path: Path):
     with last.open("rb") as f:
         official = []
         with pytest.raises(EndOfFile):
-            for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+            for _, _channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
                 official.append(message)
     report = Report(last)
     tail = [r.payload for r in read_messages(last, report)]

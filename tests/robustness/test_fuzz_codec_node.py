@@ -87,7 +87,8 @@ bounded = st.floats(-MAX_PIXELS, MAX_PIXELS, allow_nan=False)
 
 
 @PURE
-@given(error=st.tuples(bounded, bounded), flow=st.tuples(st.floats(-MAX_FLOW, MAX_FLOW), st.floats(-MAX_FLOW, MAX_FLOW)),
+@given(error=st.tuples(bounded, bounded),
+       flow=st.tuples(st.floats(-MAX_FLOW, MAX_FLOW), st.floats(-MAX_FLOW, MAX_FLOW)),
        t=st.floats(0, MAX_TIME), frame=st.integers(0, 2**62))
 def test_extreme_values_within_the_bounds_round_trip_exactly(error, flow, t, frame):
     obs = TargetObservation(t=t, frame=frame, eye="left", seen=True, centroid=error, error=error, target_flow=flow)

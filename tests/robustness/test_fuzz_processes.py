@@ -74,7 +74,7 @@ class Service:
             assert self.proc.poll() is None, f"{self.name} exited with {self.proc.returncode}:\n{self.output()}"
             reply = self.config()
             got = {k: (reply.dropped.get(self.key(k), 0), reply.received.get(self.key(k), 0)) for k in expect}
-            if all(g[0] >= e[0] and g[1] >= e[1] for g, e in zip(got.values(), expect.values())):
+            if all(g[0] >= e[0] and g[1] >= e[1] for g, e in zip(got.values(), expect.values(), strict=True)):
                 self.check_alive()
                 return got
             if time.monotonic() > deadline:
@@ -155,7 +155,7 @@ def test_the_plant_process_drops_every_bad_command_and_keeps_its_joints_in_limit
             for j in JOINTS:
                 svc.put(keys.command(j), codec.encode(JointCommand(t=0.0, frame=0, joint=j, kind="velocity",
                                                                    value=-MAX_COMMAND)))
-            assert states.wait(lambda s: len(s) > n), "the plant stopped publishing"
+            assert states.wait(lambda s, n=n: len(s) > n), "the plant stopped publishing"
             last = states.items[-1].joints
             if all(abs(last[j].q - limits[j].lower) < 1e-6 for j in JOINTS):
                 reached = True

@@ -157,7 +157,8 @@ def test_vision_drops_every_bad_frame_and_answers_every_good_one(scene_images):
             svc.put(keys.camera(eye), payload)
         reply = svc.config()
         node_refused = refuse.count("other_eye")
-        assert counts(reply, key) == (dropped + len(bad) + len(refuse), received + len(goods) + len(refuse) - node_refused)
+        assert counts(reply, key) == (dropped + len(bad) + len(refuse),
+                                      received + len(goods) + len(refuse) - node_refused)
         assert [(o.eye, o.frame) for o in answers[n:]] == [(eye, f.frame) for f in goods]
 
     runs: list[int] = []
@@ -337,7 +338,8 @@ def test_memory_drops_bad_inputs_and_categorises_every_gesture_of_extreme_but_va
     svc = Running("memory", HEAD, lambda node: memory_service.run(node, args))
     categories: list[Category] = []
     svc.subscribe(keys.CATEGORY, lambda _k, p: categories.append(codec.decode(p, Category)))
-    inputs = {**{keys.target(e): observation(eye=e) for e in EYES}, **{keys.command(j): command(joint=j) for j in JOINTS}}
+    inputs = {**{keys.target(e): observation(eye=e) for e in EYES},
+              **{keys.command(j): command(joint=j) for j in JOINTS}}
     frames = itertools.count()
 
     @fuzz(20)
@@ -365,9 +367,10 @@ def test_memory_drops_bad_inputs_and_categorises_every_gesture_of_extreme_but_va
                 goods[keys.target(eye)] = [codec.encode(TargetObservation(
                     t=k / 30, frame=k, eye=eye, seen=visible, centroid=(240.0, 240.0) if visible else None,
                     target_flow=(flows[0] * rng.random(), flows[1]) if visible else (0.0, 0.0)))]
-            for j, kind, value in zip(JOINTS, kinds, values):
+            for j, kind, value in zip(JOINTS, kinds, values, strict=True):
                 goods[keys.command(j)] = [codec.encode(JointCommand(
-                    t=k / 30, frame=k, joint=j, kind=kind, value=value * rng.choice([1.0, -1.0, 0.5]), mode="adaptive"))]
+                    t=k / 30, frame=k, joint=j, kind=kind, value=value * rng.choice([1.0, -1.0, 0.5]),
+                    mode="adaptive"))]
             for key in inputs:
                 mine = payloads[key] if i == 0 else []
                 for payload in interleave(rng, mine, goods[key]):
@@ -414,14 +417,14 @@ def test_oracle_drops_bad_inputs_and_every_command_it_sends_is_within_the_joint_
         payloads = {key: [d.draw(bad_payload(inputs[key])) for kk, d in bad if kk == key] for key in inputs}
         if source == "truth":
             eyes = {e: EyeTruth(visible=p is not None, horizontal=0.0, vertical=0.0, eccentricity=0.0, distance=1.0,
-                                pixel=p) for e, p in zip(EYES, pixels)}
+                                pixel=p) for e, p in zip(EYES, pixels, strict=True)}
             goods = {keys.TRUTH: [GroundTruth(t=k / 30, frame=k, present=True, eyes=eyes, joints=q)]}
             if no_joints:  # valid (a real head has no truth), but useless to the oracle: refused
                 payloads[keys.TRUTH].append(codec.encode(GroundTruth(t=k / 30, frame=k, present=True, eyes=eyes)))
         else:
             goods = {keys.JOINTS: [JointState(t=k / 30, frame=k, joints={j: JointReading(q=v, qdot=0.0)
                                                                           for j, v in q.items()})]}
-            for e, p in zip(EYES, pixels):
+            for e, p in zip(EYES, pixels, strict=True):
                 goods[keys.target(e)] = [TargetObservation(t=k / 30, frame=k, eye=e, seen=p is not None, centroid=p)]
         n = len(commands)
         for key in inputs:
@@ -509,7 +512,8 @@ def test_view_drops_bad_inputs_on_every_key_and_takes_every_valid_one():
     from escher.services.view.service import run as view_run
 
     svc = Running("view", HEAD, lambda node: view_run(node, ViewOptions()))
-    inputs = {**{keys.camera(e): small_frame(eye=e) for e in EYES}, **{keys.target(e): observation(eye=e) for e in EYES},
+    inputs = {**{keys.camera(e): small_frame(eye=e) for e in EYES},
+              **{keys.target(e): observation(eye=e) for e in EYES},
               keys.diagnostics("pan"): EXAMPLES[FelDiagnostics], keys.diagnostics("tilt"): EXAMPLES[FelDiagnostics]}
     valid = {"frames": 0, "observations": 0, "diagnostics": 0}
 

@@ -17,7 +17,8 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 _DATA = struct.Struct("<BIQ")
 
 
-async def _session(url: str, topics: list[str], want: int, timeout: float) -> tuple[dict[str, Any], dict[str, list[tuple[int, bytes]]]]:
+async def _session(url: str, topics: list[str], want: int,
+                   timeout: float) -> tuple[dict[str, Any], dict[str, list[tuple[int, bytes]]]]:
     import websockets
 
     channels: dict[str, Any] = {}

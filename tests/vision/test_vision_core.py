@@ -68,7 +68,7 @@ def test_two_runs_with_one_seed_are_identical(scene: Scene):
 def test_reprocess_runs_both_eyes_of_a_recording_like_the_live_cores(scene: Scene):
     left, right = sweep(scene, 6, "left"), sweep(scene, 6, "right")
     recording: list[Frame] = []
-    for fl, fr in zip(left, right):
+    for fl, fr in zip(left, right, strict=True):
         recording += [fl, fr]
     recording.insert(5, left[2].model_copy(update={"data": b""}))
     result = reprocess(recording)

@@ -80,7 +80,7 @@ def envelope(header: dict, data: bytes) -> bytes:
 
 def test_every_frame_of_both_eyes_is_answered_with_its_index_and_time(running: Running, scene: Scene):
     left, right = frames(scene, "left", 3), frames(scene, "right", 3)
-    for fl, fr in zip(left, right):
+    for fl, fr in zip(left, right, strict=True):
         running.send("left", codec.encode(fl))
         running.send("right", codec.encode(fr))
     answers = running.wait_answers(6)

@@ -19,7 +19,7 @@ def _polar(rng: np.random.Generator, r_max: float, n: int, r_min: float = 0.0) -
     """n directions (azimuth, elevation) degrees spread evenly over a disc or annulus."""
     r = np.sqrt(rng.uniform(r_min**2, r_max**2, n))
     a = rng.uniform(0, 2 * math.pi, n)
-    return list(zip(r * np.cos(a), r * np.sin(a)))
+    return list(zip(r * np.cos(a), r * np.sin(a), strict=True))
 
 
 @pytest.mark.parametrize("eye", ["left", "right"])
