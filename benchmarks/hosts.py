@@ -25,6 +25,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from .procs import escher_argv, free_port
 
@@ -184,7 +185,7 @@ def crossing_hosts(frames: int, repeats: int, warmup: int = 30) -> dict:
     reason = unavailable()
     if reason is not None:
         raise RuntimeError(f"cannot make two hosts here: {reason}")
-    runs = []
+    runs: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory(prefix="escher-hosts-") as tmp:
         folder = Path(tmp)
         with two_hosts() as link:

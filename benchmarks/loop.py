@@ -37,6 +37,7 @@ import statistics
 import threading
 import time
 from collections import defaultdict
+from typing import Any
 
 import numpy as np
 
@@ -145,8 +146,8 @@ def lockstep(duration: float, repeats: int, warmup: int = 15,
                                    "wall_ms_per_frame": round(1e3 / 30 / rate, 2),
                                    "cpu_ms_per_frame": _cpu_per_frame(stack, clocks, warmup),
                                    "plant": plant_summary(plant), "peak_rss_mb": peaks})
-    out = {"median": statistics.median(rates["default"]), "runs": runs["default"], "duration_sim_s": duration,
-           "warmup_frames": warmup}
+    out: dict[str, Any] = {"median": statistics.median(rates["default"]), "runs": runs["default"],
+                           "duration_sim_s": duration, "warmup_frames": warmup}
     if len(variants) > 1:
         out["variants"] = {
             name: {"env": variants[name], "median": statistics.median(rates[name]),
@@ -353,7 +354,7 @@ def _realtime_head_stats(data: dict[str, list], start: float, end: float, plant:
     frames_in = [int(k) for k in ks[inside]]
     full = sum(1 for k in frames_in if len(answered.get(k, ())) == len(JOINTS))
     late = int(late_all[inside].sum())
-    out = {
+    out: dict[str, Any] = {
         "frames_in_window": n,
         "frame_rate_hz": round(float((n - 1) / (w[-1] - w[0])), 3),
         "late_frames": late, "late_share_pct": round(100.0 * late / n, 2),

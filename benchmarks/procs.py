@@ -19,6 +19,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Self
@@ -222,7 +223,7 @@ class Stack:
         return {p.name: round(p.peak_mb, 1) for p in self.procs}
 
 
-def start_services(stack: Stack, head: str, *, vision_args: list[str] = (), fel_args: list[str] = (),
+def start_services(stack: Stack, head: str, *, vision_args: Sequence[str] = (), fel_args: Sequence[str] = (),
                    prefix: str = "") -> list[str]:
     """Start vision and four controllers of ``head``; returns the tokens to wait for."""
     stack.start(f"{prefix}vision", "vision", escher_argv("run", "vision", "--head", head, *vision_args), head)
@@ -238,8 +239,8 @@ def start_plant(stack: Stack, head: str, plant_args: list[str], prefix: str = ""
                        escher_argv("run", "plant", "--head", head, "--participants", "4", *plant_args), head)
 
 
-def start_head(stack: Stack, head: str, plant_args: list[str], *, vision_args: list[str] = (),
-               fel_args: list[str] = (), prefix: str = "") -> Proc:
+def start_head(stack: Stack, head: str, plant_args: list[str], *, vision_args: Sequence[str] = (),
+               fel_args: Sequence[str] = (), prefix: str = "") -> Proc:
     """Vision and four controllers of ``head``, up and ready, then its plant; returns the plant."""
     stack.wait_tokens(start_services(stack, head, vision_args=vision_args, fel_args=fel_args, prefix=prefix))
     return start_plant(stack, head, plant_args, prefix)

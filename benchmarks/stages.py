@@ -176,9 +176,11 @@ def profile(frames: int, top: int = 12) -> dict[str, object]:
 
     def table(prof: cProfile.Profile, n: int) -> tuple[list[dict[str, object]], float]:
         st = pstats.Stats(prof, stream=io.StringIO())
-        total = st.total_tt
+        # (typeshed's Stats lacks the total_tt and stats attributes it has)
+        total = st.total_tt  # type: ignore[attr-defined]
         rows = []
-        for (file, line, fn), (_cc, nc, tt, ct, _) in sorted(st.stats.items(), key=lambda kv: -kv[1][2])[:n]:
+        for (file, line, fn), (_cc, nc, tt, ct, _) in sorted(st.stats.items(),  # type: ignore[attr-defined]
+                                                             key=lambda kv: -kv[1][2])[:n]:
             short = file.split('/site-packages/')[-1].replace('/work/main/', '')
             where = fn if file == "~" else f"{short}:{line}({fn})"
             rows.append({"function": where, "calls_per_frame": round(nc / frames, 2),
@@ -196,7 +198,7 @@ def profile(frames: int, top: int = 12) -> dict[str, object]:
         for _ in range(frames):
             cap = core.capture(0.0)
             for msg in (cap.clock, cap.joints, core.truth(), *cap.frames.values()):
-                codec.encode(msg)
+                codec.encode(msg)  # type: ignore[arg-type]  # a simulated plant always has its truth
             k = cap.clock.frame
             for j in JOINTS:
                 core.submit(JointCommand(t=cap.clock.t, frame=k, joint=j, kind="position",

@@ -23,7 +23,7 @@ from typing import Any
 from . import hosts, loop, stages
 
 # name -> (quick settings, full settings)
-PLAN: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+PLAN: dict[str, tuple[dict[str, Any] | None, dict[str, Any]]] = {
     "lockstep": ({"duration": 10.0, "repeats": 1},
                  {"duration": 30.0, "repeats": 3, "variants": {"opencv_1_thread": {"OPENCV_FOR_THREADS_NUM": "1"}}}),
     "floor": ({"frames": 300, "repeats": 1}, {"frames": 900, "repeats": 3}),
@@ -258,7 +258,7 @@ def figures(doc: dict[str, Any]) -> dict[str, dict[str, Any]]:
                                    v, "ms", v is not None and v < 1.0, why,
                                    learn_ms=round(mem["learn_ms"], 3) if mem else None,
                                    tracked_in_git=_tracked("services/memory/som.py") if mem else None)
-    rss = None
+    rss: dict[str, float] | None = None
     for src in ("lockstep", "realtime"):
         if r.get(src):
             runs = r[src]["runs"] if src == "lockstep" else [r[src]]

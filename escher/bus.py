@@ -122,7 +122,7 @@ class ZenohBus:
 
         self._zenoh = zenoh
         self.session = session
-        self._publishers: dict[tuple[str, bool], Any] = {}
+        self._publishers: dict[tuple[str, bool, int], Any] = {}
         self._lock = threading.Lock()
 
     @classmethod
@@ -151,7 +151,8 @@ class ZenohBus:
         # Sequence numbers (miss detection) order the cache, so no session needs
         # timestamping; publisher detection lets a subscriber that joined first ask later.
         return declare_advanced_publisher(self.session, key, cache=CacheConfig(max_samples=history),
-                                          sample_miss_detection=MissDetectionConfig(),
+                                          # (zenoh's stub makes its two optional arguments required)
+                                          sample_miss_detection=MissDetectionConfig(),  # type: ignore[call-arg]
                                           publisher_detection=True, **options)
 
     def put(self, key: str, payload: bytes, *, express: bool = False, history: int = 0) -> None:
@@ -221,7 +222,7 @@ class _MemoryQuery:
 
 
 class _Entry:
-    def __init__(self, table: list, item: Any, lock: threading.Lock) -> None:
+    def __init__(self, table: list[Any], item: Any, lock: threading.Lock) -> None:
         self._table, self._item, self._lock = table, item, lock
 
     def undeclare(self) -> None:
@@ -240,8 +241,8 @@ class MemoryBus:
 
     def __init__(self, network: "MemoryBus | None" = None) -> None:
         shared = network._net if network is not None else None
-        self._net = shared or {"subs": [], "queryables": [], "tokens": [], "watchers": [], "history": {},
-                               "lock": threading.Lock()}
+        self._net: dict[str, Any] = shared or {"subs": [], "queryables": [], "tokens": [], "watchers": [],
+                                               "history": {}, "lock": threading.Lock()}
         self._own: list[Handle] = []
         self.closed = False
 
@@ -256,7 +257,7 @@ class MemoryBus:
         self._own.append(handle)
         return handle
 
-    def _snapshot(self, table: str) -> list:
+    def _snapshot(self, table: str) -> list[Any]:
         with self._net["lock"]:
             return list(self._net[table])
 

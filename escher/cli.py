@@ -11,10 +11,15 @@ import math
 import os
 import re
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from escher.argtypes import positive_seconds
 from escher.errors import EscherError
+
+if TYPE_CHECKING:
+    from escher.bus import ZenohBus
 
 PROG = "escher"
 
@@ -31,7 +36,7 @@ def _add_bus_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
 
 
-def _open_bus(args: argparse.Namespace):
+def _open_bus(args: argparse.Namespace) -> ZenohBus:
     from escher.bus import ZenohBus
     from escher.zconf import ZenohSettings
 
@@ -312,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _guarded(command: str, call) -> int:
+def _guarded(command: str, call: Callable[[], int | None]) -> int:
     try:
         return int(call() or 0)
     except EscherError as exc:

@@ -252,7 +252,11 @@ class Node:
         self._config = (get, set_)
         for sets in (False, True):
             key = self.key(keys.config_set(self.service) if sets else keys.config(self.service))
-            self._handles.append(self.bus.serve(key, lambda q, sets=sets: self._inbox.put(_ConfigQuery(q, sets))))
+
+            def enqueue(q: PendingQuery, sets: bool = sets) -> None:
+                self._inbox.put(_ConfigQuery(q, sets))
+
+            self._handles.append(self.bus.serve(key, enqueue))
 
     def _answer(self, query: PendingQuery, sets: bool) -> None:
         key = self.key(keys.config_set(self.service) if sets else keys.config(self.service))
@@ -278,14 +282,15 @@ class Node:
             except (DecodeError, ValueError, EscherError) as exc:
                 error = str(exc)
                 self._drop(query.key, f"config request refused: {exc}")
-        counts = {"dropped": dict(self.stats.dropped), "received": dict(self.stats.received)}
+        dropped, received = dict(self.stats.dropped), dict(self.stats.received)
         try:
             mode, params = get()
             return ConfigReply(ok=error is None, service=self.service, mode=mode, params=params,
-                               error=error, **counts)
+                               error=error, dropped=dropped, received=received)
         except Exception as exc:  # a query must never take the service down: say what failed
             self.log.exception("config reply failed")
-            return ConfigReply(ok=False, service=self.service, error=f"config unavailable: {exc}", **counts)
+            return ConfigReply(ok=False, service=self.service, error=f"config unavailable: {exc}",
+                               dropped=dropped, received=received)
 
     # ------------------------------------------------------------------ presence
     def ready(self) -> None:

@@ -50,10 +50,15 @@ import os
 import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from escher.errors import ConfigError
+from escher.errors import ConfigError, StackError
 from escher.schemas import keys
 from escher.schemas.messages import JOINTS
+
+if TYPE_CHECKING:
+    from cryptography import x509
+    from cryptography.hazmat.primitives.asymmetric import ec
 
 CONTROLLERS = {joint: (f"fel-{joint}", f"oracle-{joint}") for joint in JOINTS}
 SERVICES = ("plant", "vision", "memory", "recorder", "view", *[i for ids in CONTROLLERS.values() for i in ids])
@@ -152,7 +157,7 @@ def placement(stack_file: Path, identities: tuple[str, ...] = IDENTITIES) -> dic
     the ``<identity>.json5`` under ``${ESCHER_SECRETS}`` that it is given, and the host its
     ``x-escher.host``; the router's host holds the router's material (``"router"``). The
     launcher runs on every host."""
-    from escher.launch.stack import StackError, load_stack
+    from escher.launch.stack import load_stack
 
     mark = "/@escher-secrets@/"
     try:
@@ -187,7 +192,7 @@ def _write(path: Path, data: bytes | str, secret: bool = False) -> None:
         fh.write(raw)
 
 
-def _names(hosts: list[str]):
+def _names(hosts: list[str]) -> list[x509.GeneralName]:
     from cryptography import x509
 
     names: list[x509.GeneralName] = []
@@ -196,15 +201,17 @@ def _names(hosts: list[str]):
             names.append(x509.IPAddress(ipaddress.ip_address(host)))
         except ValueError:
             names.append(x509.DNSName(host))
-    unique = []
+    unique: list[x509.GeneralName] = []
     for name in names:
         if name not in unique:
             unique.append(name)
     return unique
 
 
-def _certificate(subject: str, key, issuer_name, issuer_key, *, ca: bool,
-                 san=None, usage=None):
+def _certificate(subject: str, key: ec.EllipticCurvePrivateKey, issuer_name: x509.Name | None,
+                 issuer_key: ec.EllipticCurvePrivateKey | None, *, ca: bool,
+                 san: list[x509.GeneralName] | None = None,
+                 usage: list[x509.ObjectIdentifier] | None = None) -> tuple[x509.Certificate, x509.Name]:
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
     from cryptography.x509.oid import NameOID
@@ -283,11 +290,11 @@ def make(folder: Path, hosts: list[str], identities: tuple[str, ...] = IDENTITIE
     for where in {p for paths in places.values() for p in paths}:
         where.mkdir(mode=0o700, exist_ok=True)
 
-    def pem_key(key) -> bytes:
+    def pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
         return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                  serialization.NoEncryption())
 
-    def pem_cert(cert) -> bytes:
+    def pem_cert(cert: x509.Certificate) -> bytes:
         return cert.public_bytes(serialization.Encoding.PEM)
 
     def path(where: Path, name: str) -> str:

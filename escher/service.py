@@ -53,7 +53,7 @@ def setup_logging(level: str) -> None:
 
 def settings_from_args(args: argparse.Namespace, **overrides: object) -> ZenohSettings:
     return ZenohSettings.from_env(
-        connect=args.connect, config_file=args.zenoh_config, **overrides
+        None, connect=args.connect, config_file=args.zenoh_config, **overrides
     )
 
 

@@ -23,11 +23,14 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from escher.errors import ConfigError
+
+if TYPE_CHECKING:
+    import zenoh
 
 DEFAULT_PORT = 7447
 DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
@@ -120,7 +123,7 @@ class ZenohSettings(BaseModel):
             return list(self.connect)
         return [DEFAULT_ENDPOINT] if self.mode == "client" else []
 
-    def to_zenoh(self):
+    def to_zenoh(self) -> zenoh.Config:
         """Build a ``zenoh.Config``. Imported lazily: pure code never imports zenoh."""
         import zenoh
 
@@ -156,7 +159,7 @@ class ZenohSettings(BaseModel):
                 raise ConfigError(f"Zenoh config entry {key}={value!r} refused: {exc}") from exc
         return conf
 
-    def open(self):
+    def open(self) -> zenoh.Session:
         """Open a Zenoh session (the caller closes it)."""
         import zenoh
 

@@ -20,7 +20,7 @@ from escher.schemas.messages import BY_SCHEMA, Frame
 
 MAGIC = b"ESCB"
 _LEN = struct.Struct("<I")
-BINARY: tuple[type[Message], ...] = (Frame,)
+BINARY: tuple[type[Frame], ...] = (Frame,)  # messages with a binary part, ``data``
 
 M = TypeVar("M", bound=Message)
 
@@ -51,7 +51,11 @@ def _object(pairs: list[tuple[str, object]]) -> dict[str, object]:
     obj = dict(pairs)
     if len(obj) != len(pairs):
         seen: set[str] = set()
-        twice = next(k for k, _ in pairs if k in seen or seen.add(k))
+        twice = ""
+        for twice, _ in pairs:
+            if twice in seen:
+                break
+            seen.add(twice)
         raise DecodeError(f"not JSON: the key {twice[:50]!r} appears twice in an object")
     return obj
 
@@ -111,9 +115,10 @@ def schema_of(payload: bytes | bytearray | memoryview) -> str:
     """The schema name a payload claims (without validating the rest)."""
     head, _ = _split(bytes(payload))
     data = strict_json(head)
-    if not isinstance(data, dict) or not isinstance(data.get("schema"), str):
+    schema = data.get("schema") if isinstance(data, dict) else None
+    if not isinstance(schema, str):
         raise DecodeError("payload names no schema")
-    return data["schema"]
+    return schema
 
 
 def decode_any(payload: bytes | bytearray | memoryview) -> Message:

@@ -15,11 +15,11 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
 from escher.schemas.base import Message
 
-JOINTS: tuple[str, ...] = ("pan", "tilt", "vergence_left", "vergence_right")
-EYES: tuple[str, ...] = ("left", "right")
-
 JointName = Literal["pan", "tilt", "vergence_left", "vergence_right"]
 EyeName = Literal["left", "right"]
+JOINTS: tuple[JointName, ...] = ("pan", "tilt", "vergence_left", "vergence_right")
+EYES: tuple[EyeName, ...] = ("left", "right")
+
 ControllerMode = Literal["held", "linear", "adaptive", "fixed", "playback", "oracle"]
 CommandKind = Literal["position", "velocity", "hold"]
 Scalar = float | int | bool | str

@@ -7,6 +7,7 @@ be gone, and cleans up the groups itself if the launcher has died.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import signal
@@ -125,7 +126,7 @@ def ps_rows(state: StackState, alive: bool) -> list[dict[str, object]]:
     """One dict per service; a service recorded as running under a dead launcher is shown
     as it is (``exited``) if its process is gone."""
     now = time.time()
-    rows = []
+    rows: list[dict[str, object]] = []
     for name, rec in state.services.items():
         shown = rec.model_copy()
         if not alive and rec.state not in ("exited", "failed", "created") and \
@@ -194,7 +195,7 @@ def logs(paths: StatePaths, services: Sequence[str], follow: bool, tail: int | N
             alive = launcher_alive(paths.read() or state)
             for name in names:
                 offsets[name] = _follow_once(paths.service_log(name), offsets[name],
-                                             lambda line, n=name: show(n, line))
+                                             functools.partial(show, name))
             out.flush()
             if not alive:
                 return 0

@@ -157,7 +157,7 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
             if run_name("fixation", learner) in have:
                 names += report.figures(first_runs, first_data, out, learner)
     names.append(report.table_figure(summary, out))
-    memory_md, memory = "", {}
+    memory_md, memory = "", dict[str, object]()
     if meta_plan.get("memory"):
         memory_md, memory_figures, memory = memory_report(out, meta_plan["seeds"], meta_plan["quick"])
         names += memory_figures

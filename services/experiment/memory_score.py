@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from math import comb
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -84,7 +85,7 @@ def purity(found: list, truth: list) -> float:
 
 
 def pattern_labels(state: dict, train: RunData) -> list[str]:
-    spans = state["meta"]["spans"]  # type: ignore[index]
+    spans = state["meta"]["spans"]
     return [train.label[end] or "?" for _, end in spans]
 
 
@@ -196,7 +197,7 @@ def imitation(run: MemoryRunData, n: int = 50) -> dict[str, object]:
         if c.class_id is not None and start is not None:
             by_class.setdefault(c.class_id, []).append(_displacement(data, start, c.frame, n))
     typical = {c: np.mean(v, axis=0) for c, v in by_class.items()}
-    rows = []
+    rows: list[dict[str, Any]] = []
     for frame, protos in sorted(run.prototypes.items()):
         length = len(protos[0].values)
         a, b = frame + 2, frame + 2 + length  # a command answering frame k shows from frame k+2
@@ -207,9 +208,9 @@ def imitation(run: MemoryRunData, n: int = 50) -> dict[str, object]:
         commanded = np.concatenate([np.interp(np.linspace(0, length, n), np.arange(length + 1),
                                               played.get(j, np.zeros(length + 1)))
                                     for j in JOINTS])
-        c = protos[0].class_id
-        rows.append({"frame": frame, "class_id": c,
-                     "corr_typical": _corr(moved, typical[c]) if c in typical else math.nan,
+        class_id = protos[0].class_id
+        rows.append({"frame": frame, "class_id": class_id,
+                     "corr_typical": _corr(moved, typical[class_id]) if class_id in typical else math.nan,
                      "corr_prototype": _corr(moved, commanded)})
     corr = [r["corr_typical"] for r in rows if math.isfinite(r["corr_typical"])]
     return {"reproductions": float(len(rows)),

@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, model_serializer
 
 from escher.schemas.messages import JOINTS
 from escher.services.optics.description import HeadSource
@@ -59,7 +59,7 @@ class Run(BaseModel):
                           "where it differs from the real one (the scenario's head); None: the real lens")
 
     @model_serializer(mode="wrap")
-    def _without_default_datasheet(self, handler):  # type: ignore[no-untyped-def]
+    def _without_default_datasheet(self, handler: SerializerFunctionWrapHandler) -> object:
         # Left out when unset, so plans made before heads could be named dump as they did.
         data = handler(self)
         if self.datasheet is None and isinstance(data, dict):

@@ -153,7 +153,7 @@ def _learned(by: Mapping[str, Run], data: Mapping[str, RunData], learner: str) -
     jac = jacobian([data[named("saccades")]], start_s=probe_s)
     m["jacobian"] = {"samples": float(jac["samples"]), "median_ratio_learned_over_true": jac["median_ratio"],
                      "median_relative_error": jac["median_abs_error"]}
-    for band in jac["bands"]:  # type: ignore[union-attr]
+    for band in jac["bands"]:
         lo, hi = band["error_px"]
         m["jacobian"][f"ratio_{int(lo)}_{int(hi)}px"] = band["median_ratio"]
         m["jacobian"][f"relative_error_{int(lo)}_{int(hi)}px"] = band["median_relative_error"]

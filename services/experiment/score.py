@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -90,18 +91,18 @@ def load(path: Path) -> RunData:
             data.horizontal[eye][k] = tr.horizontal
             data.vertical[eye][k] = tr.vertical
             data.visible[eye][k] = tr.visible
-    for m in messages:
-        if isinstance(m, TargetObservation) and m.frame < n:
-            data.seen[m.eye][m.frame] = m.seen
-            if m.seen:
-                data.error[m.eye][m.frame] = m.error
-        elif isinstance(m, JointCommand) and m.frame < n:
-            data.command[m.joint][m.frame] = m.value
-            data.u_fb[m.joint][m.frame] = m.u_fb
-            data.u_nn[m.joint][m.frame] = m.u_nn
-            data.kind[m.joint][m.frame] = m.kind
-        elif isinstance(m, FelDiagnostics) and m.frame < n:
-            data.dominance[m.joint][m.frame] = m.dominance
+    for msg in messages:
+        if isinstance(msg, TargetObservation) and msg.frame < n:
+            data.seen[msg.eye][msg.frame] = msg.seen
+            if msg.seen:
+                data.error[msg.eye][msg.frame] = msg.error
+        elif isinstance(msg, JointCommand) and msg.frame < n:
+            data.command[msg.joint][msg.frame] = msg.value
+            data.u_fb[msg.joint][msg.frame] = msg.u_fb
+            data.u_nn[msg.joint][msg.frame] = msg.u_nn
+            data.kind[msg.joint][msg.frame] = msg.kind
+        elif isinstance(msg, FelDiagnostics) and msg.frame < n:
+            data.dominance[msg.joint][msg.frame] = msg.dominance
     return data
 
 
@@ -218,7 +219,11 @@ def acquisitions(data: RunData, start_s: float = 0.0, joint: str = "vergence_rig
         while end < data.frames and data.label[end] == lab:
             end += 1
         if data.t[k] >= start_s:
-            frames, start, floor, hor, ver = {}, {}, {}, {}, {}
+            frames: dict[str, float] = {}
+            start: dict[str, float] = {}
+            floor: dict[str, float] = {}
+            hor: dict[str, float] = {}
+            ver: dict[str, float] = {}
             for e in EYES:
                 ecc = data.ecc[e][k:end]
                 inside = np.flatnonzero(ecc < FOVEA_DEG)
@@ -335,7 +340,7 @@ def coordination(data: RunData, release_s: float, window_s: float = 1.0,
 
 
 def jacobian(runs: list[RunData], joint: str = "vergence_right", eye: str = "right",
-             lens: LensModel | None = None, start_s: float = 0.0) -> dict[str, object]:
+             lens: LensModel | None = None, start_s: float = 0.0) -> dict[str, Any]:
     """The image-to-motor map the head acts with, from its behaviour alone, against the truth.
 
     At each flash onset from ``start_s`` the target is still and the eye has not yet moved,
@@ -355,7 +360,7 @@ def jacobian(runs: list[RunData], joint: str = "vergence_right", eye: str = "rig
             truth = -data.horizontal[eye][k]
             samples.append((abs(data.error[eye][k, 0]), acq.first_gain * truth, truth))
     bands = [(44.0, 140.0), (140.0, 240.0)]  # log-of-spherical zone, periphery
-    out: dict[str, object] = {"samples": len(samples), "bands": []}
+    out: dict[str, Any] = {"samples": len(samples), "bands": []}
     ratios = []
     for lo, hi in bands:
         rows = [(e, u, tr) for e, u, tr in samples if lo <= e < hi]
@@ -363,7 +368,7 @@ def jacobian(runs: list[RunData], joint: str = "vergence_right", eye: str = "rig
             continue
         r = np.array([u / tr for _, u, tr in rows])
         ratios.extend(r.tolist())
-        out["bands"].append({  # type: ignore[union-attr]
+        out["bands"].append({
             "error_px": [lo, hi], "samples": len(rows), "median_ratio": float(np.median(r)),
             "median_relative_error": float(np.median(np.abs(r - 1))),
             "learned_rad_per_px": float(np.median([abs(u) / e for e, u, _ in rows])),

@@ -76,7 +76,7 @@ def compose(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path, fp
     env = {"ESCHER_CONNECT": endpoint, "ESCHER_HEAD": head, "ESCHER_LOG_LEVEL": "WARNING"}
 
     def service(command: str, token: str, **extra: object) -> dict:
-        body = {"command": command, "environment": env, "restart": "no",
+        body: dict[str, object] = {"command": command, "environment": env, "restart": "no",
                 "depends_on": {"router": {"condition": "service_healthy"}},
                 "x-escher": {"liveliness": f"escher/{head}/alive/{token}"}}
         body.update(extra)

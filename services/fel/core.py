@@ -44,20 +44,20 @@ import os
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from escher.atomic import atomic_writer
 from escher.errors import EscherError
-from escher.schemas.messages import JOINTS, MAX_PLAYBACK_FRAMES, Prototype
+from escher.schemas.messages import JOINTS, MAX_PLAYBACK_FRAMES, ControllerMode, Prototype
 
 from .network import Network
 from .radial import RadialLearner
 
 Mode = Literal["held", "linear", "adaptive", "fixed", "playback"]
-MODES: tuple[str, ...] = ("held", "linear", "adaptive", "fixed", "playback")
+MODES: tuple[ControllerMode, ...] = ("held", "linear", "adaptive", "fixed", "playback")
 Control = Literal["position", "velocity"]
 Learner = Literal["paper", "radial"]
 LEARNERS: tuple[str, ...] = ("paper", "radial")
@@ -230,7 +230,7 @@ class TargetMotion:
 @dataclass
 class _Playback:
     prototype: Prototype
-    resume: str
+    resume: ControllerMode
 
 
 class FelController:
@@ -240,7 +240,7 @@ class FelController:
         if params.joint not in JOINTS:
             raise ValueError(f"unknown joint {params.joint!r}")
         self.params = params
-        self.mode: str = self._check_mode(mode)
+        self.mode: ControllerMode = self._check_mode(mode)
         rng = np.random.default_rng(params.seed)
         out_scale = OUT_SCALE[params.control]
         in_scale = np.array([240.0, 240.0, 2000.0, 2000.0, 1.0, 5.0, out_scale, out_scale])
@@ -253,7 +253,7 @@ class FelController:
             self.net = Network(in_scale, out_scale, params.hidden, rng)
         self.out_scale = out_scale
         # (frame, what the learner needs to credit that frame's output, the command sent)
-        self._history: deque[tuple[int, tuple | None, float]] = deque(maxlen=32)
+        self._history: deque[tuple[int, tuple[Any, ...] | None, float]] = deque(maxlen=32)
         self._sent: deque[float] = deque([0.0, 0.0], maxlen=2)  # efference copy, newest first
         self._playback: _Playback | None = None
         self.motion = TargetMotion(params.predict_window, max(1.0, float(params.delay_frames)))
@@ -267,7 +267,7 @@ class FelController:
         self._good_at = 0
 
     @staticmethod
-    def _check_mode(mode: str) -> str:
+    def _check_mode(mode: str) -> ControllerMode:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {list(MODES)}")
         return mode
@@ -417,7 +417,7 @@ class FelController:
             self._good, self._good_at = _copy(self.net.state()), self.net.updates
         return learned
 
-    def _forward(self, x: JointInput) -> tuple[float, tuple]:
+    def _forward(self, x: JointInput) -> tuple[float, tuple[Any, ...]]:
         if isinstance(self.net, RadialLearner):
             axis = 0 if x.horizontal else 1
             s, r = x.error[axis], float(np.hypot(*x.error))
@@ -463,7 +463,7 @@ class FelController:
         self._history.clear()  # its caches belong to the diverged weights
         self.divergences += 1
 
-    def _remember(self, frame: int, cache: tuple | None, u: float, sent: float) -> None:
+    def _remember(self, frame: int, cache: tuple[Any, ...] | None, u: float, sent: float) -> None:
         self._history.append((frame, cache, sent))
         self._sent.appendleft(u)
 
@@ -485,7 +485,8 @@ class FelController:
             os.link(path, link)
             os.replace(link, keep)
         with atomic_writer(path) as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **state)
+            # (numpy's stub: a key of the state might be allow_pickle)
+            np.savez(f, meta=np.array(json.dumps(meta)), **state)  # type: ignore[arg-type]
 
     def restore(self, path: Path) -> list[str]:
         """Load the checkpoint at ``path``, or its last good copy if it is unusable.
@@ -555,7 +556,7 @@ _STATE_KEYS = ("in_scale", "out_scale", "W1", "b1", "w2", "b2", "vW1", "vb1", "v
 _RADIAL_KEYS = ("radial_w", "radial_lead", "radial_visits", "radial_centres", "updates")
 
 
-def _read(path: Path) -> tuple[FelParams, dict, dict[str, np.ndarray]]:
+def _read(path: Path) -> tuple[FelParams, dict[str, Any], dict[str, np.ndarray]]:
     """A checkpoint's settings, meta and arrays; :class:`CheckpointError` if unusable."""
     try:
         with np.load(path, allow_pickle=False) as data:

@@ -15,6 +15,8 @@ The feedback-error-learning update: the conventional feedback controller's outpu
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 
@@ -31,7 +33,7 @@ class Network:
         # Output weights start small: the reflex dominates at first and the network grows in.
         self.w2 = rng.normal(0.0, init_out, hidden)
         self.b2 = 0.0
-        self._v = [np.zeros_like(self.W1), np.zeros_like(self.b1), np.zeros_like(self.w2), 0.0]
+        self._v: list[Any] = [np.zeros_like(self.W1), np.zeros_like(self.b1), np.zeros_like(self.w2), 0.0]
         self.updates = 0
 
     @property
@@ -53,7 +55,7 @@ class Network:
         delta = error / self.out_scale
         dz = delta * self.w2 / (1.0 + z * z)
         grads = [np.outer(dz, xs), dz, delta * h, delta]
-        params = [self.W1, self.b1, self.w2, self.b2]
+        params: list[Any] = [self.W1, self.b1, self.w2, self.b2]
         for i, g in enumerate(grads):
             self._v[i] = momentum * self._v[i] + rate * g
         # Weight decay is decoupled from the momentum term: each update shrinks every

@@ -86,7 +86,8 @@ class RadialLearner:
     def features(self, r: float) -> np.ndarray:
         """The normalised population code of distance ``r`` (px): sums to 1."""
         p = np.exp(-0.5 * ((abs(r) - self.centres) / self.widths) ** 2)
-        return p / p.sum()
+        code: np.ndarray = p / p.sum()
+        return code
 
     def forward(self, s: float, r: float, motion: float = 0.0) -> tuple[float, tuple[np.ndarray, float]]:
         """The command ``u_nn`` for signal ``s`` at distance ``r`` with the target moving by

@@ -24,8 +24,10 @@ from escher.node import Node
 from escher.schemas import keys
 from escher.schemas.messages import (
     JOINTS,
+    ControllerMode,
     FelDiagnostics,
     JointCommand,
+    JointName,
     JointState,
     Prototype,
     TargetObservation,
@@ -63,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _schedule(text: str) -> list[tuple[int, str]]:
-    changes = []
+    changes: list[tuple[int, str]] = []
     for item in filter(None, (part.strip() for part in text.split(","))):
         mode, sep, frame = item.partition("@")
         if not sep or mode not in MODES or not frame.isdigit():
@@ -84,7 +86,7 @@ def params_from_args(args: argparse.Namespace) -> FelParams:
         if getattr(args, name) is not None:
             values[name] = getattr(args, name)
     try:
-        return FelParams(**values)
+        return FelParams.model_validate(values)
     except ValidationError as exc:  # a combination of flags no controller can run with
         raise ConfigError("; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors())) from exc
 
@@ -160,12 +162,12 @@ def _save(node: Node, controller: FelController, path: Path) -> bool:
         return False
 
 
-def _command(joint: str, t: float, step: Step, mode: str) -> JointCommand:
+def _command(joint: JointName, t: float, step: Step, mode: ControllerMode) -> JointCommand:
     return JointCommand(t=t, frame=step.frame, joint=joint, kind=step.kind, value=step.value,
                         u_fb=step.u_fb, u_nn=step.u_nn, mode=mode)
 
 
-def _diagnostics(joint: str, t: float, step: Step, controller: FelController) -> FelDiagnostics:
+def _diagnostics(joint: JointName, t: float, step: Step, controller: FelController) -> FelDiagnostics:
     return FelDiagnostics(
         t=t, frame=step.frame, joint=joint, mode=controller.mode, signal=step.signal,
         u_fb=step.u_fb, u_nn=step.u_nn, dominance=min(1.0, max(0.0, step.dominance)),

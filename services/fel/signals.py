@@ -10,7 +10,7 @@ image the target is).
 from __future__ import annotations
 
 from escher.lockstep import FrameAssembler
-from escher.schemas.messages import JointReading, JointState, TargetObservation
+from escher.schemas.messages import JointName, JointReading, JointState, TargetObservation
 
 from .core import JointInput
 
@@ -40,7 +40,7 @@ class FrameGather:
     """Per frame, the joint state and the observations of the eyes this joint needs;
     each ``add_*`` returns the frame's :class:`JointInput` once all have arrived."""
 
-    def __init__(self, joint: str) -> None:
+    def __init__(self, joint: JointName) -> None:
         self.joint = joint
         self.eyes = JOINT_EYES[joint]
         self._frames = FrameAssembler(("state", *self.eyes))

@@ -23,14 +23,15 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from escher.atomic import atomic_writer
-from escher.schemas.messages import MAX_COMMAND, Category, Prototype
+from escher.schemas.messages import MAX_COMMAND, Category, JointName, Prototype
 
-from .pattern import Gesture, Pattern, PatternSpec, Segmenter, build_pattern, resample
+from .pattern import FrameSample, Gesture, Pattern, PatternSpec, Segmenter, build_pattern, resample
 from .som import SensorimotorMap, SomParams
 
 MODES: tuple[str, ...] = ("learn", "recall", "full")
@@ -119,7 +120,7 @@ class MemoryCore:
                 "learning_rate": eta, "sigma": sigma}
 
     # ---- the stream -----------------------------------------------------------------
-    def add(self, sample) -> Answer | None:  # FrameSample
+    def add(self, sample: FrameSample) -> Answer | None:
         """Feed one frame; returns the memory's answer when a gesture has just ended."""
         gesture = self.segmenter.add(sample)
         return None if gesture is None else self.on_gesture(gesture, sample.t)
@@ -173,7 +174,8 @@ class MemoryCore:
         motion, _ = self.generic_motion(class_id)
         # Clipped to what a command can say (the plant clips far tighter, to each joint's speed).
         rates = np.clip(np.diff(motion, axis=1) * self.params.fps, -MAX_COMMAND, MAX_COMMAND)
-        return [Prototype(t=t, frame=start, joint=j, class_id=class_id, kind="velocity",
+        # (the joints' names are the messages' own: Prototype validates them)
+        return [Prototype(t=t, frame=start, joint=cast(JointName, j), class_id=class_id, kind="velocity",
                           values=[float(v) for v in rates[i]], frames_per_sample=1, gate_learning=True)
                 for i, j in enumerate(self.params.joints)]
 
@@ -187,7 +189,8 @@ class MemoryCore:
         shapes = (np.array([m.shape for m in self.motor]) if self.motor
                   else np.zeros((0, len(self.params.joints), self.spec.detail)))
         with atomic_writer(Path(path)) as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), shapes=shapes, **self.map.state())
+            # (numpy's stub: a key of the state might be allow_pickle)
+            np.savez(f, meta=np.array(json.dumps(meta)), shapes=shapes, **self.map.state())  # type: ignore[arg-type]
 
     def restore(self, path: Path) -> None:
         """Load a state written by :meth:`save` for the same pattern layout and map size."""
@@ -207,7 +210,7 @@ class MemoryCore:
 REMOVED_SOM_PARAMS = ("min_gap", "split")  # the jump cut's, before the silhouette cut
 
 
-def saved_params(params: dict) -> MemoryParams:
+def saved_params(params: dict[str, Any]) -> MemoryParams:
     """The parameters a saved state was made with (those no longer used are dropped)."""
     som = {k: v for k, v in params.get("som", {}).items() if k not in REMOVED_SOM_PARAMS}
     return MemoryParams.model_validate({**params, "som": som})

@@ -163,7 +163,8 @@ def displacement(values: np.ndarray, kinds: list[str], dt: np.ndarray) -> np.nda
             held[i] = last
         else:
             last = held[i]
-    return held - held[0]
+    moved: np.ndarray = held - held[0]
+    return moved
 
 
 def resample(sequence: np.ndarray, n: int) -> np.ndarray:

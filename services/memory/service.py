@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
+from typing import Any
 
 from escher.lockstep import MEMORY, declare_participant
 from escher.node import Node
@@ -145,7 +146,7 @@ class InOrder:
                 return out
 
 
-def frame_sample(parts: dict[str, object], joints: tuple[str, ...]) -> FrameSample:
+def frame_sample(parts: dict[str, Any], joints: tuple[str, ...]) -> FrameSample:
     """One frame's parts (observations by eye, commands by joint) as the core's input."""
     eyes = [parts[e] for e in EYES]
     commands = [parts[j] for j in joints if j in parts]  # a blank frame may come without

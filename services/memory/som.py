@@ -185,7 +185,8 @@ def cut(points: np.ndarray, patterns: np.ndarray, owner: np.ndarray, max_classes
 
 def _distances(x: np.ndarray) -> np.ndarray:
     sq = (x ** 2).sum(1)
-    return np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2 * x @ x.T, 0.0))
+    distances: np.ndarray = np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2 * x @ x.T, 0.0))
+    return distances
 
 
 def partition_key(labels: np.ndarray) -> list[int]:
@@ -213,7 +214,8 @@ class SensorimotorMap:
     # ---- learn --------------------------------------------------------------------
     @property
     def weights(self) -> np.ndarray:
-        return self.som.get_weights()
+        weights: np.ndarray = self.som.get_weights()
+        return weights
 
     def rates(self) -> tuple[float, float]:
         """(learning rate, neighbourhood radius) the next update will use."""
@@ -261,7 +263,8 @@ class SensorimotorMap:
 
     def u_matrix(self) -> np.ndarray:
         """Kraaijveld, Mao & Jain's U-matrix: each unit's mean distance to its neighbours (scaled to 1)."""
-        return self.som.distance_map(scaling="mean")
+        u: np.ndarray = self.som.distance_map(scaling="mean")
+        return u
 
     def pattern_classes(self) -> np.ndarray:
         """The class of each remembered pattern (-1: unassigned), through its winning unit
@@ -314,7 +317,8 @@ class SensorimotorMap:
         self._novelty = self._threshold(win)
 
     def _errors(self, win: np.ndarray) -> np.ndarray:
-        return np.linalg.norm(self.patterns - self.weights[win[:, 0], win[:, 1]], axis=1)
+        errors: np.ndarray = np.linalg.norm(self.patterns - self.weights[win[:, 0], win[:, 1]], axis=1)
+        return errors
 
     def _threshold(self, win: np.ndarray) -> float:
         if len(self.patterns) < max(10, self.params.k):

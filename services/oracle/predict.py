@@ -93,9 +93,11 @@ class TargetPredictor:
         ps = np.array([p for _, p in self._history])
         order = min(self.order, len(ks) - 1)
         if order == 0:
-            return ps[-1]
+            last: np.ndarray = ps[-1]
+            return last
         coeffs, *_ = np.linalg.lstsq(np.vander(ks, order + 1), ps, rcond=None)
-        return np.vander(np.array([frame - newest], float), order + 1)[0] @ coeffs
+        fitted: np.ndarray = np.vander(np.array([frame - newest], float), order + 1)[0] @ coeffs
+        return fitted
 
 
 __all__ = ["DEFAULT_FRAMES", "PREDICTORS", "TargetPredictor"]

@@ -74,7 +74,7 @@ class OracleJoint:
         missing = [j for j in JOINTS if j not in truth.joints]
         if missing:  # the schema allows it (a real head has no truth); the oracle needs them
             raise ValueError(f"ground truth of frame {truth.frame} lacks the joint angles {missing}")
-        q = dict(truth.joints)
+        q: dict[str, float] = {j: v for j, v in truth.joints.items()}
         pixels = {eye: (truth.eyes[eye].pixel if eye in truth.eyes else None) for eye in EYES}
         return self._command(truth.frame, truth.t, pixels, q)
 

@@ -21,11 +21,20 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from typing import Literal
+from typing import Literal, cast
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState
+from escher.schemas.messages import (
+    EYES,
+    Clock,
+    Frame,
+    GroundTruth,
+    JointCommand,
+    JointName,
+    JointReading,
+    JointState,
+)
 
 from .driver import Driver
 
@@ -84,7 +93,8 @@ class PlantCore:
         t = self.driver.time
         readings = self.driver.read_joints()
         images = self.driver.grab()
-        angles = {j: r.q for j, r in readings.items()}
+        # (the driver names its joints as str; the messages validate them)
+        angles = cast("dict[JointName, float]", {j: r.q for j, r in readings.items()})
         frames = {}
         for eye in EYES:
             img = images[eye]
@@ -95,7 +105,7 @@ class PlantCore:
             )
         capture = Capture(
             clock=Clock(t=t, frame=k, clock=self.settings.clock, period=self.period, wall=wall),
-            joints=JointState(t=t, frame=k, joints=readings),
+            joints=JointState(t=t, frame=k, joints=cast("dict[JointName, JointReading]", readings)),
             frames=frames,
         )
         self.frame = k + 1

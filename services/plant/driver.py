@@ -23,12 +23,12 @@ What a real driver must provide:
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 
+from escher.schemas.messages import EyeName, GroundTruth, JointName, JointReading
 from escher.schemas.messages import EyeTruth as EyeTruthMsg
-from escher.schemas.messages import GroundTruth, JointReading
 from escher.services.optics.description import resolve_head
 
 from .head import Head
@@ -107,7 +107,7 @@ class SimDriver:
         poses = [self.head.eye_pose(e) for e in EYES]
         origin = sum(p.position for p in poses) / len(poses)
         axis = sum(p.rotation[:, 2] for p in poses)
-        return origin, axis / np.linalg.norm(axis)
+        return cast(np.ndarray, origin), cast(np.ndarray, axis / np.linalg.norm(axis))  # (sums of arrays)
 
     def grab(self) -> dict[str, np.ndarray]:
         self._targets = self.stimulus.targets(self.time, self._gaze())
@@ -123,7 +123,7 @@ class SimDriver:
         position = None
         if self._targets:
             point = np.asarray(self._targets[0].position, float)
-            position = tuple(float(x) for x in point)
+            position = cast("tuple[float, float, float]", tuple(float(x) for x in point))  # a point in space
             for eye in EYES:
                 pose = self.head.eye_pose(eye)
                 tr = eye_truth(self.lens, pose.position, pose.rotation, point)
@@ -135,9 +135,11 @@ class SimDriver:
                     distance=tr.distance,
                     pixel=(tr.u, tr.v) if tr.visible else None,
                 )
+        # (the head names its joints and eyes as str; the message validates them)
         return GroundTruth(
             t=self.time, frame=frame, present=bool(self._targets), position=position,
-            label=self.stimulus.label(self.time), eyes=eyes, joints=q,
+            label=self.stimulus.label(self.time), eyes=cast("dict[EyeName, EyeTruthMsg]", eyes),
+            joints=cast("dict[JointName, float]", q),
         )
 
     def close(self) -> None:

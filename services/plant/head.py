@@ -25,7 +25,7 @@ import math
 import os
 import tempfile
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 import pybullet
@@ -84,8 +84,8 @@ def _urdf(config: HeadConfig) -> str:
             f'velocity="{lim.max_speed!r}"/><dynamics damping="0" friction="0"/></joint>'
         )
 
-    left = tuple(float(x) for x in config.eye_offset("left"))
-    right = tuple(float(x) for x in config.eye_offset("right"))
+    left = cast("tuple[float, float, float]", tuple(float(x) for x in config.eye_offset("left")))  # a point
+    right = cast("tuple[float, float, float]", tuple(float(x) for x in config.eye_offset("right")))
     parts = [
         '<?xml version="1.0"?><robot name="escher_head">',
         link("base", 0.0, 0.0),
@@ -150,7 +150,7 @@ class Head:
         """Disconnect the physics client (idempotent)."""
         if self.client is not None:
             self.client.disconnect()
-            self.client = None  # type: ignore[assignment]
+            self.client = None
 
     def __enter__(self) -> "Head":
         return self
@@ -239,7 +239,7 @@ class Head:
             if held and not self._held[k]:
                 self._hold_q[k] = self._q[k]
             self._held[k] = held
-            if held:
+            if cmd is None or held:
                 vel[k] = (self._hold_q[k] - self._q[k]) / (ticks_left * self._dt)
             elif cmd.mode == "position":
                 vel[k] = (cmd.value - self._q[k]) / (ticks_left * self._dt)
@@ -295,7 +295,7 @@ class Head:
         for k, j in enumerate(JOINTS):
             cmd = self._commands[j]
             held = bool(cmd is None or self._tick - cmd.tick > self._watchdog_ticks)
-            mode = "held" if held else cmd.mode
+            mode = "held" if cmd is None or held else cmd.mode
             out[j] = JointReading(float(self._q[k]), float(self._qdot[k]), held, mode)
         return out
 

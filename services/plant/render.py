@@ -86,10 +86,10 @@ class Renderer:
         dist = float(np.linalg.norm(d))
         if not math.isfinite(dist) or dist <= target.radius or dist == 0.0:
             return
-        u, v, visible = self.lens.project(d)
+        pu, pv, visible = self.lens.project(d)
         if not bool(visible):
             return
-        u, v = float(u), float(v)
+        u, v = float(pu), float(pv)
         if target.radius > 0:
             theta = math.atan2(math.hypot(d[0], d[1]), d[2])
             rho = math.asin(target.radius / dist)

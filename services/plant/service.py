@@ -23,7 +23,7 @@ import cv2
 
 from escher.errors import ConfigError
 from escher.lockstep import MEMORY, Barrier
-from escher.node import Node
+from escher.node import Node, Publisher
 from escher.schemas import keys
 from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState, MemoryAnswer
 from escher.services.optics.description import HeadDescription, load_head, resolve_head
@@ -111,7 +111,8 @@ class _Publishers:
         self.clock = node.publisher(keys.CLOCK, Clock)
         self.joints = node.publisher(keys.JOINTS, JointState)
         self.truth = node.publisher(keys.TRUTH, GroundTruth)
-        self.cameras = {eye: node.publisher(keys.camera(eye), Frame) for eye in EYES}
+        self.cameras: dict[str, Publisher[Frame]] = {eye: node.publisher(keys.camera(eye), Frame)
+                                                     for eye in EYES}
         self.unsent = 0
         self._outbox: queue.Queue[list | None] | None = None
         if realtime:
@@ -238,7 +239,8 @@ def _run_clock(node: Node, args: argparse.Namespace, core: PlantCore, pubs: _Pub
     last = _last_frame(args, core)
     node.log.info("%s clock, %.0f Hz, delay %.0f ms, scenario %s (seed %d)", core.settings.clock,
                   core.settings.frame_rate_hz, core.settings.delay_s * 1e3,
-                  core.driver.scenario.name, core.driver.scenario.seed)
+                  # (the plant runs a SimDriver: the Driver seam itself has no scenario)
+                  core.driver.scenario.name, core.driver.scenario.seed)  # type: ignore[attr-defined]
     if core.settings.clock == "lockstep":
         _lockstep(node, core, pubs, barrier, last, args.startup_timeout, paced)
     else:

@@ -21,7 +21,7 @@ from typing import Annotated, Literal
 import numpy as np
 import pybullet
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, model_serializer
 
 from escher.services.optics.description import HeadSource
 
@@ -145,7 +145,7 @@ class Scenario(BaseModel):
     head: HeadSource | None = Field(None, description="the head description the plant runs (None: ESCHeR's)")
 
     @model_serializer(mode="wrap")
-    def _without_default_head(self, handler):  # type: ignore[no-untyped-def]
+    def _without_default_head(self, handler: SerializerFunctionWrapHandler) -> object:
         data = handler(self)
         if self.head is None and isinstance(data, dict):
             data.pop("head", None)
@@ -281,7 +281,7 @@ class PendulumStimulus(Stimulus):
         # Joint at the pivot; the bob (mass and shape) hangs length_m below it.
         bob = c.createCollisionShape(  # type: ignore[attr-defined]
             pybullet.GEOM_SPHERE, radius=max(p.bob_radius, 0.005), collisionFramePosition=(0.0, 0.0, -p.length_m)
-        )  # type: ignore[attr-defined]
+        )
         axis = (1.0, 0.0, 0.0) if p.plane == "frontal" else (0.0, 1.0, 0.0)
         self.body = c.createMultiBody(  # type: ignore[attr-defined]
             baseMass=0.0,

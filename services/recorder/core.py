@@ -110,7 +110,9 @@ def recent_payloads(path: Path, per_key: int = HISTORY) -> set[bytes]:
     report = Report(path)
     last: dict[int, deque[bytes]] = {}
     for record in iter_records(path, report):
-        channel = report.channels.get(record.channel_id) if isinstance(record, Message) else None
+        if not isinstance(record, Message):
+            continue
+        channel = report.channels.get(record.channel_id)
         if channel is None or channel.metadata.get("escher_role", ROLE_MESSAGE) != ROLE_MESSAGE:
             continue
         key = channel.metadata.get("escher_key", channel.topic)
@@ -299,7 +301,8 @@ class Recorder:
         # Only a plant's own clock going back means a new run: other messages may arrive
         # late (answers buffered across a network outage) and keep their own stamps.
         clock_key = t_ns is not None and isinstance(message, Clock) and is_clock_key(key)
-        if clock_key and key in self._clock_max_ns and t_ns + to_ns(RESET_S) < self._clock_max_ns[key]:
+        if clock_key and t_ns is not None and key in self._clock_max_ns \
+                and t_ns + to_ns(RESET_S) < self._clock_max_ns[key]:
             self._close_file()  # the clock went back: a new run, a new file and epoch
             self._epoch_ns = None
             self._clock_max_ns.clear()
@@ -313,7 +316,7 @@ class Recorder:
             return False
         if t_ns is not None:
             self._latest_t_ns = t_ns
-        if clock_key:
+        if clock_key and t_ns is not None:
             self._clock_max_ns[key] = max(self._clock_max_ns.get(key, t_ns), t_ns)
         if self._retry_ns is not None and wall_ns < self._retry_ns:
             self.unwritten[key] += 1  # the last attempt failed: not again before retry_ns

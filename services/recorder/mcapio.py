@@ -188,7 +188,9 @@ class McapFile:
         self.path = path
         self._file = _DirectFile(path)
         try:
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            # (a file object of our own, not an IO: the writer only writes to it and asks where it is)
+            self._writer = Writer(self._file, chunk_size=chunk_size,  # type: ignore[arg-type]
+                                  compression=CompressionType.ZSTD)
             self._writer.start(profile="", library=LIBRARY)
             self._writer.add_metadata(META_RECORDING, metadata)
         except BaseException:

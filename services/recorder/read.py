@@ -16,6 +16,7 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import zstandard
 from mcap.data_stream import ReadDataStream
@@ -127,7 +128,8 @@ def iter_records(path: Path, report: Report) -> Iterator[Schema | Channel | Mess
 def _decode(opcode: int, body: bytes, pos: int, report: Report) -> Iterator[Schema | Channel | Message]:
     stream = ReadDataStream(io.BytesIO(body))
     if opcode == Opcode.CHUNK:
-        records = breakup_chunk(Chunk.read(stream), validate_crc=True)
+        # (a chunk holds schemas, channels and messages only: breakup_chunk skips anything else)
+        records = cast("list[Schema | Channel | Message]", breakup_chunk(Chunk.read(stream), validate_crc=True))
     elif opcode == Opcode.SCHEMA:
         records = [Schema.read(stream)]
     elif opcode == Opcode.CHANNEL:

@@ -41,7 +41,12 @@ def _free_port() -> int:
 
 def _wait_token(bus: ZenohBus, keyexpr: str, timeout: float = 30.0) -> None:
     event = threading.Event()
-    handle = bus.watch_liveliness(keyexpr, lambda key, alive: alive and event.set(), history=True)
+
+    def on_token(key: str, alive: bool) -> None:
+        if alive:
+            event.set()
+
+    handle = bus.watch_liveliness(keyexpr, on_token, history=True)
     try:
         if not event.wait(timeout):
             raise EscherError(f"{keyexpr} did not come up within {timeout} s")

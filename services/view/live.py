@@ -93,8 +93,8 @@ class FoxgloveView:
         except (RuntimeError, OSError) as exc:  # the SDK's FoxgloveError is a RuntimeError
             raise EscherError(f"cannot serve the Foxglove view on {host}:{port}: {exc}") from exc
         self.host = host
-        self.cameras = {eye: CompressedImageChannel(CAMERA_TOPIC.format(eye), context=self._context)
-                        for eye in EYES}
+        self.cameras: dict[str, CompressedImageChannel] = {
+            eye: CompressedImageChannel(CAMERA_TOPIC.format(eye), context=self._context) for eye in EYES}
         self.errors = {eye: _json_channel(foxglove, self._context, ERROR_TOPIC.format(eye), ERROR_SCHEMA)
                        for eye in EYES}
         self.dominance = {j: _json_channel(foxglove, self._context, DOMINANCE_TOPIC.format(j), DOMINANCE_SCHEMA)

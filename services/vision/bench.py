@@ -32,7 +32,7 @@ def sweep_frames(scene: Scene, frames: int, period: float = 1 / 30) -> tuple[lis
                         vergence_left=-2.0, vergence_right=2.0)
         point = np.array([2.0, 0.3 * math.sin(2 * math.pi * 0.2 * t), 0.13 + 0.1 * math.cos(2 * math.pi * 0.2 * t)])
         t0 = time.perf_counter()
-        pair = {eye: scene.frame(eye, q, [light(point)], t=t, index=k)[0] for eye in EYES}
+        pair: dict[str, Frame] = {eye: scene.frame(eye, q, [light(point)], t=t, index=k)[0] for eye in EYES}
         costs.append(time.perf_counter() - t0)
         out.append(pair)
     return out, costs

@@ -40,6 +40,7 @@ import math
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -175,7 +176,7 @@ class VisionCore:
 
     def _observation(self, frame: Frame, blob: Blob | None, target_flow: tuple[float, float],
                      ego: tuple[float, float], tracked: int, inlier_ratio: float) -> TargetObservation:
-        common: dict[str, object] = {
+        common: dict[str, Any] = {
             "t": frame.t, "frame": frame.frame, "eye": self.eye, "target_flow": target_flow,
             "ego_flow": ego, "features": tracked, "inlier_ratio": inlier_ratio}
         if blob is None:

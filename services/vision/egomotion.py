@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from escher.services.plant.lens import LensModel
 
@@ -63,7 +64,7 @@ class Optics:
         scale = np.interp(theta, self._theta, self._radius) / np.maximum(rho, 1e-300)
         return self.cx + x * scale, self.cy + y * scale, theta <= self.theta_max
 
-    def unproject(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def unproject(self, u: ArrayLike, v: ArrayLike) -> np.ndarray:
         """Unit rays (..., 3) of pixels (u, v)."""
         du, dv = np.asarray(u, dtype=np.float64) - self.cx, np.asarray(v, dtype=np.float64) - self.cy
         r = np.hypot(du, dv)
@@ -131,7 +132,8 @@ def kabsch(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     v, ut = np.swapaxes(vt, -1, -2), np.swapaxes(u, -1, -2)
     fix = np.ones(u.shape[:-1])
     fix[..., -1] = np.sign(np.linalg.det(v @ ut))  # a rotation, never a reflection
-    return v @ (fix[..., None] * ut)
+    rotations: np.ndarray = v @ (fix[..., None] * ut)
+    return rotations
 
 
 _EPS = 1e-6
@@ -192,7 +194,8 @@ class RotationFitter:
             delta = np.linalg.solve(jac.T @ jac, -(jac.T @ r0))
         except np.linalg.LinAlgError:  # degenerate geometry (all features on one ray)
             return rot
-        return _rodrigues(delta) @ rot
+        refined: np.ndarray = _rodrigues(delta) @ rot
+        return refined
 
 
 class FlowTracker:

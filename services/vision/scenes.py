@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from escher.schemas.messages import JOINTS, Frame
+from escher.schemas.messages import JOINTS, EyeName, Frame
 from escher.services.plant.kinematics import HeadConfig, eye_pose
 from escher.services.plant.lens import LensModel
 from escher.services.plant.render import RenderConfig, Renderer, TargetSpec
@@ -71,7 +71,7 @@ class Scene:
         pixel = (et.u, et.v) if et.visible else None
         return img, Truth(rot, pos, pixel, point)
 
-    def frame(self, eye: str, q: dict[str, float], targets: Sequence[TargetSpec] = (), *,
+    def frame(self, eye: EyeName, q: dict[str, float], targets: Sequence[TargetSpec] = (), *,
               t: float, index: int) -> tuple[Frame, Truth]:
         """A :class:`Frame` message of the eye's image (joint angles attached) and its truth."""
         img, truth = self.image(eye, q, targets)
