@@ -1,5 +1,9 @@
 """Shared fixtures: every test gets its own port and head name, so tests never hear
-each other, and waits for readiness through liveliness instead of sleeping."""
+each other, and waits for readiness through liveliness instead of sleeping.
+
+Two tiers: a test is ``system`` (``pytest -m system``) when its file says so
+(``pytestmark``) or when it takes a fixture that starts processes (below); the rest,
+``pytest -m "not system"``, is the fast unit tier."""
 
 from __future__ import annotations
 
@@ -11,6 +15,16 @@ from collections.abc import Iterator
 
 import pytest
 from escher_support import Router, escher_command, free_port, wait_for_port, wait_for_token
+
+# Fixtures that start processes (a router, a stack, a secure deployment, a live head):
+# a test that takes one is a system test, wherever it is.
+SYSTEM_FIXTURES = frozenset({"router", "stack", "run", "secure_stack", "live_head"})
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if SYSTEM_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.system)
 
 
 @pytest.fixture

@@ -7,6 +7,8 @@ import pytest
 
 from escher.benchmarks import hosts
 
+pytestmark = pytest.mark.system
+
 
 @pytest.mark.timeout(300)
 def test_crossing_hosts_measures_one_host_and_two():

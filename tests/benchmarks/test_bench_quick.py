@@ -13,6 +13,8 @@ import sys
 import pytest
 from test_bench_realtime_heads import check_quick_realtime_heads
 
+pytestmark = pytest.mark.system
+
 FIGURES = {
     "lockstep_speed", "messaging_floor", "realtime_rate", "realtime_late", "latency_p50", "latency_p99",
     "image_and_vision", "controller_step", "memory_recognition", "rss_plant", "rss_others",

@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from escher_support import free_port
 
+pytestmark = pytest.mark.system
+
 REPO = Path(__file__).resolve().parents[2]
 
 

@@ -7,10 +7,13 @@ import signal
 import subprocess
 import uuid
 
+import pytest
 from escher_support import escher_command, free_port, wait_for_port, wait_for_token
 
 from escher.bus import ZenohBus
 from escher.zconf import ZenohSettings
+
+pytestmark = pytest.mark.system
 
 
 def test_a_shared_router_declares_its_token_for_every_head() -> None:

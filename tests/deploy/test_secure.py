@@ -30,6 +30,8 @@ from escher.schemas.codec import decode, encode
 from escher.schemas.messages import ConfigReply, ConfigRequest, JointCommand, JointState
 from escher.zconf import ZenohSettings
 
+pytestmark = pytest.mark.system
+
 ROOT = Path(__file__).resolve().parents[2]
 FILE = ROOT / "deploy" / "secure.yaml"
 

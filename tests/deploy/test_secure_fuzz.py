@@ -34,6 +34,8 @@ from escher.schemas.codec import decode, encode
 from escher.schemas.messages import JOINTS, JointCommand, JointState, Prototype, TargetObservation
 from escher.zconf import ZenohSettings
 
+pytestmark = pytest.mark.system
+
 ROOT = Path(__file__).resolve().parents[2]
 FILE = ROOT / "deploy" / "secure.yaml"
 # Logged in, entitled to nothing that reaches fel-pan or the pan (fel-tilt commands tilt,

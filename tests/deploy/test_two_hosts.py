@@ -13,6 +13,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+import pytest
 from escher_support import free_port, poll_until
 from netns import Link, two_hosts
 
@@ -20,6 +21,8 @@ from escher import security
 from escher.benchmarks.hosts import TWO_HOSTS, stop, up
 from escher.launch.state import StatePaths
 from escher.services.experiment import score
+
+pytestmark = pytest.mark.system
 
 FRAMES = 300  # 10 s of simulated time: the networks take over within the first 2 s
 

@@ -74,6 +74,7 @@ def test_stack_has_one_process_per_service(tmp_path):
     assert stack["services"]["plant"]["depends_on"]["recorder"]["condition"] == "service_healthy"
 
 
+@pytest.mark.system
 @pytest.mark.timeout(1800)  # about 5 min on a quiet machine; a loaded one takes three times that
 def test_reproduce_quick_end_to_end(tmp_path):
     # As the README's Quick start runs it: no --out, so into reports/<date> under the

@@ -22,6 +22,8 @@ from escher.schemas import codec
 from escher.schemas.messages import Clock
 from escher.services.plant import service as plant_service
 
+pytestmark = pytest.mark.system
+
 FRAMES = 150  # two camera frames of ~300 KB each a frame: far more than any buffer holds
 FROZEN = Path(__file__).with_name("frozen_reader.py")
 

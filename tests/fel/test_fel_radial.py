@@ -29,6 +29,7 @@ def jumps_run(learner: str, seed: int, jumps: int) -> tuple[np.ndarray, np.ndarr
     return np.asarray(gains), acq, floors, ctl
 
 
+@pytest.mark.system  # long learning runs
 @pytest.mark.parametrize("seed", [0, 7])
 def test_first_step_converges_within_ten_percent_and_does_not_drift_over_1000_jumps(seed):
     gains, acq, floors, ctl = jumps_run("radial", seed, 1000)
@@ -41,6 +42,7 @@ def test_first_step_converges_within_ten_percent_and_does_not_drift_over_1000_ju
     assert ctl.net.updates > 10_000
 
 
+@pytest.mark.system  # a long learning run
 def test_the_radial_learner_beats_the_paper_network_on_the_first_step():
     radial, _, _, _ = jumps_run("radial", 3, 200)
     paper, _, _, _ = jumps_run("paper", 3, 200)
@@ -95,6 +97,7 @@ def pursuit_rms(seed: int, seconds: float = 120.0, **params) -> tuple[float, Fel
     return float(np.sqrt(np.nanmean(errors[-900:] ** 2))), ctl
 
 
+@pytest.mark.system  # long learning runs
 @pytest.mark.parametrize("seed", [0, 5])
 def test_the_lead_tracks_a_moving_target_better_than_the_paper_network(seed):
     led, ctl = pursuit_rms(seed, learner="radial")

@@ -23,6 +23,8 @@ from escher.services.experiment.plan import ADAPTIVE, HELD, Run, _joints
 from escher.services.plant.stimuli import Gestures, Scenario
 from escher.services.recorder.read import Report, read_messages
 
+pytestmark = pytest.mark.system
+
 HASHED = ("memory/category", "memory/answer", "memory/prototype/", "joint/")
 
 

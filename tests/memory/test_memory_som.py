@@ -123,6 +123,7 @@ def test_the_cut_picks_the_best_separated_partition_and_one_class_without_struct
     assert len(set(cut(two, two, np.arange(22), 8, 3, 0.5))) == 2
 
 
+@pytest.mark.system  # long learning runs
 @pytest.mark.parametrize("kinds", [1, 2, 3, 4, 5, 6])
 def test_the_classes_found_are_the_hidden_kinds_for_one_to_six_kinds(kinds):
     """Streams of 1 to 6 hidden kinds (chosen at random from six), seeds no other test

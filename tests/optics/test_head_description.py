@@ -91,6 +91,7 @@ def test_a_head_is_named_by_path_relative_to_a_base_or_inline(tmp_path):
     assert resolve_head(None) == HeadDescription()
 
 
+@pytest.mark.system  # starts each service's process
 @pytest.mark.parametrize("service, extra", [("plant", []), ("vision", []), ("oracle", ["--joint", "pan"])])
 def test_the_cli_refuses_a_bad_head_file_in_one_line_with_exit_code_2(tmp_path, service, extra):
     """Before any bus is opened (no router needed): one line naming the file and the field."""

@@ -54,6 +54,7 @@ def test_the_sample_is_small_complete_and_foxglove_shaped():
     assert max(pans) - min(pans) > 0.05, "the oracles move the head"
 
 
+@pytest.mark.system  # a router, a recorder, a plant and four oracles
 def test_the_sample_regenerates_to_the_same_content(tmp_path: Path):
     frames = 12
     fresh = make_sample(tmp_path / "again.mcap", frames=frames)

@@ -25,7 +25,7 @@ from escher.node import query_config
 from escher.schemas import codec, keys
 from escher.schemas.messages import EYES, JOINTS, MAX_COMMAND, Frame, JointCommand, JointState, TargetObservation
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.system, pytest.mark.timeout(240)]
 
 N = 40  # malformed payloads per key
 
