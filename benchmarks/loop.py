@@ -37,8 +37,10 @@ import statistics
 import threading
 import time
 from collections import defaultdict
+from typing import Any
 
 import numpy as np
+
 from escher.schemas import codec
 from escher.schemas.messages import Clock, JointCommand, TargetObservation
 
@@ -144,8 +146,8 @@ def lockstep(duration: float, repeats: int, warmup: int = 15,
                                    "wall_ms_per_frame": round(1e3 / 30 / rate, 2),
                                    "cpu_ms_per_frame": _cpu_per_frame(stack, clocks, warmup),
                                    "plant": plant_summary(plant), "peak_rss_mb": peaks})
-    out = {"median": statistics.median(rates["default"]), "runs": runs["default"], "duration_sim_s": duration,
-           "warmup_frames": warmup}
+    out: dict[str, Any] = {"median": statistics.median(rates["default"]), "runs": runs["default"],
+                           "duration_sim_s": duration, "warmup_frames": warmup}
     if len(variants) > 1:
         out["variants"] = {
             name: {"env": variants[name], "median": statistics.median(rates[name]),
@@ -222,9 +224,11 @@ def realtime(duration: float, delay: float = 0.0, env: dict[str, str] | None = N
         "latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
         "latency_ms_max": float(lat.max()) if lat.size else None,
         "capture_to_frames_ms_p50": pct(to_frames, 50), "capture_to_frames_ms_p99": pct(to_frames, 99),
-        "frames_to_observations_ms_p50": pct(frames_to_obs, 50), "frames_to_observations_ms_p99": pct(frames_to_obs, 99),
+        "frames_to_observations_ms_p50": pct(frames_to_obs, 50),
+        "frames_to_observations_ms_p99": pct(frames_to_obs, 99),
         "capture_to_observations_ms_p50": pct(to_vision, 50), "capture_to_observations_ms_p99": pct(to_vision, 99),
-        "observations_to_command_ms_p50": pct(vision_to_cmd, 50), "observations_to_command_ms_p99": pct(vision_to_cmd, 99),
+        "observations_to_command_ms_p50": pct(vision_to_cmd, 50),
+        "observations_to_command_ms_p99": pct(vision_to_cmd, 99),
         "frames_without_all_commands": len(frames) - int(lat.size),
         "plant": summary, "peak_rss_mb": peaks,
     }
@@ -350,7 +354,7 @@ def _realtime_head_stats(data: dict[str, list], start: float, end: float, plant:
     frames_in = [int(k) for k in ks[inside]]
     full = sum(1 for k in frames_in if len(answered.get(k, ())) == len(JOINTS))
     late = int(late_all[inside].sum())
-    out = {
+    out: dict[str, Any] = {
         "frames_in_window": n,
         "frame_rate_hz": round(float((n - 1) / (w[-1] - w[0])), 3),
         "late_frames": late, "late_share_pct": round(100.0 * late / n, 2),

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from escher.bus import MemoryBus, keyexpr_matches
+from escher.errors import DecodeError
 from escher.node import Node, query_config
 from escher.schemas import codec, keys
 from escher.schemas.base import Message
@@ -39,11 +40,13 @@ from escher.schemas.messages import (
     Category,
     Clock,
     ConfigRequest,
+    EyeName,
     EyeTruth,
     FelDiagnostics,
     Frame,
     GroundTruth,
     JointCommand,
+    JointName,
     JointReading,
     JointState,
     MemoryAnswer,
@@ -62,8 +65,8 @@ def sample(schema: type[Message], frame: int, key: str) -> Message | None:
     that ``key`` (head-relative) names; None for a schema this module does not know."""
     t = frame / 30.0
     chunks = key.split("/")
-    eye = next((c for c in chunks if c in EYES), "left")
-    joint = next((c for c in chunks if c in JOINTS), "pan")
+    eye: EyeName = next((e for e in EYES if e in chunks), "left")
+    joint: JointName = next((j for j in JOINTS if j in chunks), "pan")
     builders: dict[type[Message], Callable[[], Message]] = {
         Clock: lambda: Clock(t=t, frame=frame, clock="lockstep", period=1 / 30, wall=time.time()),
         JointState: lambda: JointState(t=t, frame=frame, joints={j: JointReading(q=0.01, qdot=0.0) for j in JOINTS}),
@@ -80,7 +83,8 @@ def sample(schema: type[Message], frame: int, key: str) -> Message | None:
         FelDiagnostics: lambda: FelDiagnostics(t=t, frame=frame, joint=joint, mode="linear"),
         Prototype: lambda: Prototype(t=t, frame=frame, joint=joint, class_id=0, values=[0.0, 0.01]),
         MemoryAnswer: lambda: MemoryAnswer(t=t, frame=frame),
-        Category: lambda: Category(t=t, frame=frame, gesture=0, winner=(0, 0), membership=1.0),
+        Category: lambda: Category(t=t, frame=frame, gesture=0, winner=(0, 0), membership=1.0,
+                                   quantisation_error=0.1),
     }
     build = builders.get(schema)
     return build() if build else None
@@ -173,7 +177,7 @@ def check_service(spec: ServiceSpec, argv: list[str] | None = None, *, frames: i
             return
         try:
             message = codec.decode(payload, declared[0])
-        except codec.DecodeError as exc:
+        except DecodeError as exc:
             report.problems.append(f"{relative}: not a {declared[0].__name__}: {exc}")
             return
         for chunk_field, values in (("eye", EYES), ("joint", JOINTS)):
@@ -259,7 +263,8 @@ def _settle(node: Node, timeout: float = 10.0) -> None:
 
 
 def _check_config(report: Report, node: Node, net: MemoryBus, name: str) -> None:
-    if not net._snapshot("queryables") or not any(k.endswith(f"/{name}/config") for k, _ in net._snapshot("queryables")):
+    served = [key for key, _ in net._snapshot("queryables")]
+    if not any(key.endswith(f"/{name}/config") for key in served):
         return  # a service without a config (it serves only its progress)
     try:
         reply = query_config(net, HEAD, name, timeout=5.0)

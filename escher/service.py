@@ -7,9 +7,9 @@ Every registered service (:mod:`escher.spec`) names a module that provides::
     def check_arguments(args: argparse.Namespace) -> None         # optional: ConfigError = exit 2
 
 and gets the common flags below. The node's name is the spec's identity for the instance
-the flags choose (``--joint`` or ``--eye``), or its name flag's (a recorder's ``--name``). ``run`` returns the exit code; the
-runner always closes the node (withdrawing its liveliness token) on the way out, on
-SIGTERM too.
+the flags choose (``--joint`` or ``--eye``), or its name flag's (a recorder's
+``--name``). ``run`` returns the exit code; the runner always closes the node
+(withdrawing its liveliness token) on the way out, on SIGTERM too.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from escher.node import Node, install_signal_handlers
 from escher.schemas import keys
 from escher.spec import INSTANCES, REGISTRY, ServiceSpec
 from escher.zconf import ZenohSettings
+
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     env = os.environ
@@ -53,7 +54,7 @@ def setup_logging(level: str) -> None:
 
 def settings_from_args(args: argparse.Namespace, **overrides: object) -> ZenohSettings:
     return ZenohSettings.from_env(
-        connect=args.connect, config_file=args.zenoh_config, **overrides
+        None, connect=args.connect, config_file=args.zenoh_config, **overrides
     )
 
 

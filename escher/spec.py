@@ -253,16 +253,20 @@ def _checked(obj: object, where: str) -> ServiceSpec:
 REGISTRY = Registry()
 
 
+def _keys_of(ports: tuple[Port, ...]) -> str:
+    return ", ".join(f"`{p.key}`" + ("" if p.every else " (newest)") for p in ports) or "—"
+
+
 def service_table(registry: Registry = REGISTRY) -> str:
     """The Markdown table of the registered services (docs/ARCHITECTURE.md holds it)."""
     lines = ["| service | process | reads | publishes | lockstep | state |", "|---|---|---|---|---|---|"]
     for spec in registry:
         process = spec.name if spec.per is None else (
             f"{spec.name}-<{spec.per}>" + (f" or {spec.name}" if spec.whole else ""))
-        keys_of = lambda ports: ", ".join(f"`{p.key}`" + ("" if p.every else " (newest)") for p in ports) or "—"  # noqa: E731
         lock = {None: "—", "joint": "its joint", "memory": "as the memory"}[spec.lockstep]
         state = f"`{spec.state}`" if spec.state else "—"
-        lines.append(f"| {spec.name} | `{process}` | {keys_of(spec.inputs)} | {keys_of(spec.outputs)} | {lock} | {state} |")
+        lines.append(f"| {spec.name} | `{process}` | {_keys_of(spec.inputs)} | {_keys_of(spec.outputs)} "
+                     f"| {lock} | {state} |")
     return "\n".join(lines)
 
 

@@ -17,14 +17,13 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
-                      model_validator)
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from escher.errors import StackError
-from escher.schemas import keys
-from escher.spec import flag_value, process_identity
 from escher.launch.graph import start_order
 from escher.launch.interpolate import UnsetVariableWarning, interpolate_tree, read_env_file
+from escher.schemas import keys
+from escher.spec import flag_value, process_identity
 
 Condition = Literal["service_started", "service_healthy", "service_completed_successfully"]
 RestartPolicy = Literal["no", "on-failure", "always", "unless-stopped"]

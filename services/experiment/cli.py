@@ -15,7 +15,6 @@ import sys
 import time
 from datetime import datetime
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 from escher.errors import EscherError
@@ -152,13 +151,14 @@ def analyze_report(out: Path, wall_s: float | None = None) -> dict:
             if run_name("fixation", learner) in have:
                 names += report.figures(first_runs, first_data, out, learner)
     names.append(report.table_figure(summary, out))
-    memory_md, memory = "", {}
+    memory_md, memory = "", dict[str, object]()
     if meta_plan.get("memory"):
         memory_md, memory_figures, memory = memory_report(out, meta_plan["seeds"], meta_plan["quick"])
         names += memory_figures
     previous = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
     wall = wall_s if wall_s is not None else previous.get("meta", {}).get("wall_s") or math.nan
-    meta = {"seeds": len(per_seed), "quick": meta_plan["quick"], "runs": sum(len(r) for r in meta_plan["runs"].values()),
+    meta = {"seeds": len(per_seed), "quick": meta_plan["quick"],
+            "runs": sum(len(r) for r in meta_plan["runs"].values()),
             "memory": bool(meta_plan.get("memory")),
             "commit": (out / "commit.txt").read_text().strip() if (out / "commit.txt").is_file() else None,
             "wall_s": wall, "sim_s": sim_s, "figures": names}
@@ -202,7 +202,8 @@ def cmd_stability(args: argparse.Namespace) -> int:
     (out / "stability.json").write_text(json.dumps(report.jsonable(
         {"phases": PHASES_FILE.read_text(), "quick": args.quick, "commit": _commit(), "seeds": results}),
         indent=1, allow_nan=False))
-    (out / "stability.md").write_text(markdown(results, args.quick) + f"\n![{figure(results, out / 'stability_curve.png')}]"
+    (out / "stability.md").write_text(markdown(results, args.quick)
+                                      + f"\n![{figure(results, out / 'stability_curve.png')}]"
                                       "(stability_curve.png)\n")
     print(f"results: {out / 'stability.md'}, {out / 'stability.json'}")
     return 0

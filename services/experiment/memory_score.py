@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from math import comb
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -84,7 +85,7 @@ def purity(found: list, truth: list) -> float:
 
 
 def pattern_labels(state: dict, train: RunData) -> list[str]:
-    spans = state["meta"]["spans"]  # type: ignore[index]
+    spans = state["meta"]["spans"]
     return [train.label[end] or "?" for _, end in spans]
 
 
@@ -101,7 +102,7 @@ def majority(m: SensorimotorMap, labels: list[str]) -> dict[int, str]:
     found = m.pattern_classes()
     out = {}
     for c in m.classes:
-        mine = [l for l, f in zip(labels, found, strict=True) if f == c]
+        mine = [lab for lab, f in zip(labels, found, strict=True) if f == c]
         if mine:
             out[c] = max(sorted(set(mine)), key=mine.count)
     return out
@@ -196,7 +197,7 @@ def imitation(run: MemoryRunData, n: int = 50) -> dict[str, object]:
         if c.class_id is not None and start is not None:
             by_class.setdefault(c.class_id, []).append(_displacement(data, start, c.frame, n))
     typical = {c: np.mean(v, axis=0) for c, v in by_class.items()}
-    rows = []
+    rows: list[dict[str, Any]] = []
     for frame, protos in sorted(run.prototypes.items()):
         length = len(protos[0].values)
         a, b = frame + 2, frame + 2 + length  # a command answering frame k shows from frame k+2
@@ -204,11 +205,12 @@ def imitation(run: MemoryRunData, n: int = 50) -> dict[str, object]:
             continue
         moved = _displacement(data, a, b, n)
         played = {p.joint: np.concatenate([[0.0], np.cumsum(p.values) / 30]) for p in protos}
-        commanded = np.concatenate([np.interp(np.linspace(0, length, n), np.arange(length + 1), played.get(j, np.zeros(length + 1)))
+        commanded = np.concatenate([np.interp(np.linspace(0, length, n), np.arange(length + 1),
+                                              played.get(j, np.zeros(length + 1)))
                                     for j in JOINTS])
-        c = protos[0].class_id
-        rows.append({"frame": frame, "class_id": c,
-                     "corr_typical": _corr(moved, typical[c]) if c in typical else math.nan,
+        class_id = protos[0].class_id
+        rows.append({"frame": frame, "class_id": class_id,
+                     "corr_typical": _corr(moved, typical[class_id]) if class_id in typical else math.nan,
                      "corr_prototype": _corr(moved, commanded)})
     corr = [r["corr_typical"] for r in rows if math.isfinite(r["corr_typical"])]
     return {"reproductions": float(len(rows)),
@@ -231,7 +233,7 @@ def stability(data: RunData) -> dict[str, float]:
               for e in ("left", "right")]
         both = np.concatenate(sq)
         per.append(float(np.sqrt(np.mean(both))) if both.size else math.nan)
-    ratios = [b / a for a, b in zip(per, per[1:]) if math.isfinite(a) and math.isfinite(b) and a > 0]
+    ratios = [b / a for a, b in zip(per, per[1:], strict=False) if math.isfinite(a) and math.isfinite(b) and a > 0]
     return {"gestures": float(len(per)), "rms_px_median": float(np.nanmedian(per)) if per else math.nan,
             "after_over_before_median": float(np.median(ratios)) if ratios else math.nan,
             "after_over_before_max": float(np.max(ratios)) if ratios else math.nan,

@@ -76,7 +76,7 @@ def compose(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path, fp
 
     def service(command: str, **extra: object) -> dict:
         # (healthy when its alive/<identity> token is present: the launcher's default)
-        body = {"command": command, "environment": env, "restart": "no",
+        body: dict[str, object] = {"command": command, "environment": env, "restart": "no",
                 "depends_on": {"router": {"condition": "service_healthy"}}}
         body.update(extra)
         return body

@@ -30,14 +30,21 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 from escher.lockstep import MEMORY, declare_participant
 from escher.node import Node
 from escher.schemas import keys
-from escher.spec import state_dir
 from escher.schemas.messages import (
-    EYES, JOINTS, Category, JointCommand, MemoryAnswer, Prototype, TargetObservation,
+    EYES,
+    JOINTS,
+    Category,
+    JointCommand,
+    MemoryAnswer,
+    Prototype,
+    TargetObservation,
 )
+from escher.spec import state_dir
 
 from .core import MODES, MemoryCore, MemoryParams
 from .pattern import FrameSample
@@ -140,7 +147,7 @@ class InOrder:
                 return out
 
 
-def frame_sample(parts: dict[str, object], joints: tuple[str, ...]) -> FrameSample:
+def frame_sample(parts: dict[str, Any], joints: tuple[str, ...]) -> FrameSample:
     """One frame's parts (observations by eye, commands by joint) as the core's input."""
     eyes = [parts[e] for e in EYES]
     commands = [parts[j] for j in joints if j in parts]  # a blank frame may come without

@@ -15,10 +15,9 @@ head model lives, so that no service imports another. The learning side (service
 services/memory) never imports it.
 """
 
+from .description import HeadDescription, HeadFileError, HeadSource, load_head, resolve_head
 from .kinematics import HeadConfig, JointLimits
 from .lens import LensModel
-
-from .description import HeadDescription, HeadFileError, HeadSource, load_head, resolve_head
 
 __all__ = ["HeadConfig", "HeadDescription", "HeadFileError", "HeadSource", "JointLimits", "LensModel",
            "load_head", "resolve_head"]

@@ -31,6 +31,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from escher.errors import ConfigError
+
 from .kinematics import HeadConfig
 from .lens import LensModel
 

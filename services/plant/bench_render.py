@@ -13,8 +13,9 @@ import time
 
 import numpy as np
 
-from .head import Head
 from escher.services.optics.render import Renderer, TargetSpec
+
+from .head import Head
 
 
 def bench(frames: int = 300) -> tuple[float, float]:

@@ -17,25 +17,26 @@ import argparse
 import queue
 import threading
 import time
+from pathlib import Path
 
 import cv2
-from pathlib import Path
 
 from escher.errors import ConfigError
 from escher.lockstep import MEMORY, Barrier
-from escher.node import Node
+from escher.node import Node, Publisher
 from escher.schemas import keys
 from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState, MemoryAnswer
 from escher.services.optics.description import HeadDescription, load_head, resolve_head
+from escher.services.optics.kinematics import HeadConfig
 
 from .core import Capture, PlantCore, PlantSettings
 from .driver import SimDriver
-from escher.services.optics.kinematics import HeadConfig
 from .stimuli import FixedLight, Scenario, SmoothLight
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", metavar="FILE", help="scenario file (YAML or JSON); default: a smoothly moving light")
+    parser.add_argument("--scenario", metavar="FILE",
+                        help="scenario file (YAML or JSON); default: a smoothly moving light")
     parser.add_argument("--stimulus", choices=["smooth_light", "fixed_light"],
                         help="a built-in stimulus instead of a scenario file")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -102,14 +103,16 @@ class _Publishers:
     own, in order, so the plant's loop, and the watchdog in it, never waits for a put (a
     congested link, a router that does not read): at most :data:`OUTBOX` batches wait
     (a frame's clock, joints and images are one, its ground truth another), and a batch
-    that finds the outbox full is not published, and is counted (``unsent``). In lockstep the loop puts them itself, as the frame's answers are what
-    it waits for next (no put blocks: every publisher drops towards a stuck reader)."""
+    that finds the outbox full is not published, and is counted (``unsent``). In lockstep
+    the loop puts them itself, as the frame's answers are what it waits for next (no put
+    blocks: every publisher drops towards a stuck reader)."""
 
     def __init__(self, node: Node, realtime: bool) -> None:
         self.clock = node.publisher(keys.CLOCK, Clock)
         self.joints = node.publisher(keys.JOINTS, JointState)
         self.truth = node.publisher(keys.TRUTH, GroundTruth)
-        self.cameras = {eye: node.publisher(keys.camera(eye), Frame) for eye in EYES}
+        self.cameras: dict[str, Publisher[Frame]] = {eye: node.publisher(keys.camera(eye), Frame)
+                                                     for eye in EYES}
         self.unsent = 0
         self._outbox: queue.Queue[list | None] | None = None
         if realtime:
@@ -236,7 +239,8 @@ def _run_clock(node: Node, args: argparse.Namespace, core: PlantCore, pubs: _Pub
     last = _last_frame(args, core)
     node.log.info("%s clock, %.0f Hz, delay %.0f ms, scenario %s (seed %d)", core.settings.clock,
                   core.settings.frame_rate_hz, core.settings.delay_s * 1e3,
-                  core.driver.scenario.name, core.driver.scenario.seed)
+                  # (the plant runs a SimDriver: the Driver seam itself has no scenario)
+                  core.driver.scenario.name, core.driver.scenario.seed)  # type: ignore[attr-defined]
     if core.settings.clock == "lockstep":
         _lockstep(node, core, pubs, barrier, last, args.startup_timeout, paced)
     else:

@@ -21,10 +21,9 @@ from typing import Annotated, Literal
 import numpy as np
 import pybullet
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, model_serializer
 
 from escher.services.optics.description import HeadSource
-
 from escher.services.optics.render import TargetSpec
 
 Vec3 = tuple[float, float, float]
@@ -145,7 +144,7 @@ class Scenario(BaseModel):
     head: HeadSource | None = Field(None, description="the head description the plant runs (None: ESCHeR's)")
 
     @model_serializer(mode="wrap")
-    def _without_default_head(self, handler):  # type: ignore[no-untyped-def]
+    def _without_default_head(self, handler: SerializerFunctionWrapHandler) -> object:
         data = handler(self)
         if self.head is None and isinstance(data, dict):
             data.pop("head", None)
@@ -177,7 +176,8 @@ class Stimulus:
 
 
 def _direction(azimuth: float, elevation: float) -> np.ndarray:
-    return np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
+    return np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth),
+                     math.sin(elevation)])
 
 
 class FixedLightStimulus(Stimulus):
@@ -280,7 +280,7 @@ class PendulumStimulus(Stimulus):
         # Joint at the pivot; the bob (mass and shape) hangs length_m below it.
         bob = c.createCollisionShape(  # type: ignore[attr-defined]
             pybullet.GEOM_SPHERE, radius=max(p.bob_radius, 0.005), collisionFramePosition=(0.0, 0.0, -p.length_m)
-        )  # type: ignore[attr-defined]
+        )
         axis = (1.0, 0.0, 0.0) if p.plane == "frontal" else (0.0, 1.0, 0.0)
         self.body = c.createMultiBody(  # type: ignore[attr-defined]
             baseMass=0.0,

@@ -34,11 +34,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mcap.writer import CompressionType, Writer
+
 from escher.schemas.base import Message
 from escher.schemas.codec import MAGIC
 from escher.schemas.export import json_schema
 from escher.schemas.messages import Frame
-from mcap.writer import CompressionType, Writer
 
 FORMAT = "escher-mcap/1"
 LIBRARY = "escher recorder"
@@ -187,7 +188,9 @@ class McapFile:
         self.path = path
         self._file = _DirectFile(path)
         try:
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+            # (a file object of our own, not an IO: the writer only writes to it and asks where it is)
+            self._writer = Writer(self._file, chunk_size=chunk_size,  # type: ignore[arg-type]
+                                  compression=CompressionType.ZSTD)
             self._writer.start(profile="", library=LIBRARY)
             self._writer.add_metadata(META_RECORDING, metadata)
         except BaseException:

@@ -16,6 +16,7 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import cast
 
 import zstandard
 from mcap.data_stream import ReadDataStream
@@ -127,7 +128,8 @@ def iter_records(path: Path, report: Report) -> Iterator[Schema | Channel | Mess
 def _decode(opcode: int, body: bytes, pos: int, report: Report) -> Iterator[Schema | Channel | Message]:
     stream = ReadDataStream(io.BytesIO(body))
     if opcode == Opcode.CHUNK:
-        records = breakup_chunk(Chunk.read(stream), validate_crc=True)
+        # (a chunk holds schemas, channels and messages only: breakup_chunk skips anything else)
+        records = cast("list[Schema | Channel | Message]", breakup_chunk(Chunk.read(stream), validate_crc=True))
     elif opcode == Opcode.SCHEMA:
         records = [Schema.read(stream)]
     elif opcode == Opcode.CHANNEL:
@@ -180,7 +182,8 @@ def read_messages(path: Path, report: Report, keys: Iterable[str] | None = None)
                 report.problems.append(f"{key} frame {record.sequence}: image unreadable ({exc}); skipped")
             continue
         if other is not None:
-            report.problems.append(f"{key}: frame {other[0]} has no {'header' if other[3] == ROLE_IMAGE else 'image'}; skipped")
+            missing = 'header' if other[3] == ROLE_IMAGE else 'image'
+            report.problems.append(f"{key}: frame {other[0]} has no {missing}; skipped")
         pending[key] = (record.sequence, record.log_time, bytes(record.data), role)
     for key, (seq, _, _, role) in pending.items():
         report.problems.append(f"{key}: frame {seq} has no {'header' if role == ROLE_IMAGE else 'image'}; skipped")

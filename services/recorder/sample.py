@@ -21,13 +21,12 @@ import threading
 import time
 from pathlib import Path
 
-from escher.schemas.messages import JOINTS
-
 from escher.bus import ZenohBus
 from escher.errors import EscherError
-from escher.node import query_config
-from escher.zconf import ZenohSettings
 from escher.launch.harness import free_port
+from escher.node import query_config
+from escher.schemas.messages import JOINTS
+from escher.zconf import ZenohSettings
 
 DEFAULT_OUT = Path("recordings/sample/sample.mcap")
 EPOCH_S = 1_700_000_000.0
@@ -36,7 +35,12 @@ RECORDER = "sample-recorder"
 
 def _wait_token(bus: ZenohBus, keyexpr: str, timeout: float = 30.0) -> None:
     event = threading.Event()
-    handle = bus.watch_liveliness(keyexpr, lambda key, alive: alive and event.set(), history=True)
+
+    def on_token(key: str, alive: bool) -> None:
+        if alive:
+            event.set()
+
+    handle = bus.watch_liveliness(keyexpr, on_token, history=True)
     try:
         if not event.wait(timeout):
             raise EscherError(f"{keyexpr} did not come up within {timeout} s")

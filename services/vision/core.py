@@ -40,14 +40,16 @@ import math
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
 from escher.schemas.messages import EYES, MAX_FLOW, Frame, Scalar, TargetObservation
 from escher.services.optics.lens import LensModel
 from escher.services.vision.egomotion import FlowTracker, ego_displacement
 from escher.services.vision.target import Blob, find_target
-from pydantic import BaseModel, ConfigDict, Field
 
 
 class BadFrame(ValueError):
@@ -174,7 +176,7 @@ class VisionCore:
 
     def _observation(self, frame: Frame, blob: Blob | None, target_flow: tuple[float, float],
                      ego: tuple[float, float], tracked: int, inlier_ratio: float) -> TargetObservation:
-        common: dict[str, object] = {
+        common: dict[str, Any] = {
             "t": frame.t, "frame": frame.frame, "eye": self.eye, "target_flow": target_flow,
             "ego_flow": ego, "features": tracked, "inlier_ratio": inlier_ratio}
         if blob is None:

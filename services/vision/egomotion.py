@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
+
 from escher.services.optics.lens import LensModel
 
 
@@ -62,7 +64,7 @@ class Optics:
         scale = np.interp(theta, self._theta, self._radius) / np.maximum(rho, 1e-300)
         return self.cx + x * scale, self.cy + y * scale, theta <= self.theta_max
 
-    def unproject(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def unproject(self, u: ArrayLike, v: ArrayLike) -> np.ndarray:
         """Unit rays (..., 3) of pixels (u, v)."""
         du, dv = np.asarray(u, dtype=np.float64) - self.cx, np.asarray(v, dtype=np.float64) - self.cy
         r = np.hypot(du, dv)
@@ -105,7 +107,7 @@ def slot_layout(lens: LensModel, rings: tuple[int, int], per_ring: tuple[int, in
     counts = [per_ring[0]] * nf + [per_ring[1]] * npf
     first = radii[0] if len(radii) else lens.r0
     anchors, cells = [(cx, cy)], [0.5 * first]
-    for j, (r, n) in enumerate(zip(radii, counts)):
+    for j, (r, n) in enumerate(zip(radii, counts, strict=False)):
         gaps = [g for g in (r - (radii[j - 1] if j else 0.0), (radii[j + 1] - r) if j + 1 < len(radii) else None)
                 if g is not None]
         cell = 0.5 * min(*gaps, 2.0 * math.pi * r / n)
@@ -130,7 +132,8 @@ def kabsch(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     v, ut = np.swapaxes(vt, -1, -2), np.swapaxes(u, -1, -2)
     fix = np.ones(u.shape[:-1])
     fix[..., -1] = np.sign(np.linalg.det(v @ ut))  # a rotation, never a reflection
-    return v @ (fix[..., None] * ut)
+    rotations: np.ndarray = v @ (fix[..., None] * ut)
+    return rotations
 
 
 _EPS = 1e-6
@@ -191,7 +194,8 @@ class RotationFitter:
             delta = np.linalg.solve(jac.T @ jac, -(jac.T @ r0))
         except np.linalg.LinAlgError:  # degenerate geometry (all features on one ray)
             return rot
-        return _rodrigues(delta) @ rot
+        refined: np.ndarray = _rodrigues(delta) @ rot
+        return refined
 
 
 class FlowTracker:

@@ -16,7 +16,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from escher.schemas.messages import JOINTS, Frame
+
+from escher.schemas.messages import JOINTS, EyeName, Frame
 from escher.services.optics.kinematics import HeadConfig, eye_pose
 from escher.services.optics.lens import LensModel
 from escher.services.optics.render import RenderConfig, Renderer, TargetSpec
@@ -70,7 +71,7 @@ class Scene:
         pixel = (et.u, et.v) if et.visible else None
         return img, Truth(rot, pos, pixel, point)
 
-    def frame(self, eye: str, q: dict[str, float], targets: Sequence[TargetSpec] = (), *,
+    def frame(self, eye: EyeName, q: dict[str, float], targets: Sequence[TargetSpec] = (), *,
               t: float, index: int) -> tuple[Frame, Truth]:
         """A :class:`Frame` message of the eye's image (joint angles attached) and its truth."""
         img, truth = self.image(eye, q, targets)

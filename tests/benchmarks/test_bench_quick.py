@@ -13,6 +13,8 @@ import sys
 import pytest
 from test_bench_realtime_heads import check_quick_realtime_heads
 
+pytestmark = pytest.mark.system
+
 FIGURES = {
     "lockstep_speed", "messaging_floor", "realtime_rate", "realtime_late", "latency_p50", "latency_p99",
     "image_and_vision", "controller_step", "memory_recognition", "rss_plant", "rss_others",
@@ -40,7 +42,8 @@ def test_quick_bench_reports_every_figure(tmp_path):
     # Measured in --quick: everything except three heads, crossing hosts and (while it is
     # not built) the memory service.
     unmeasured = {n for n, f in doc["figures"].items() if f["value"] is None}
-    assert {"scaling_heads", "crossing_hosts"} <= unmeasured <= {"memory_recognition", "scaling_heads", "crossing_hosts"}
+    assert {"scaling_heads", "crossing_hosts"} <= unmeasured <= {"memory_recognition", "scaling_heads",
+                                                                  "crossing_hosts"}
     assert doc["figures"]["scaling_heads"]["per_head"].keys() >= {"1", "2"}
     report = out.with_suffix(".md").read_text()
     assert "| figure | ESCHeR | goal | measured | met? |" in report

@@ -10,8 +10,9 @@ import uuid
 from pathlib import Path
 
 import pytest
-
 from escher_support import free_port
+
+pytestmark = pytest.mark.system
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -3,12 +3,11 @@ Gymnasium environment passes check_env; and the checker catches each way to brea
 
 from __future__ import annotations
 
+import misbehaving
 import pytest
 
 from escher.check import check_argv, check_service, instances
 from escher.spec import REGISTRY, ServiceSpec
-
-import misbehaving
 
 CASES = [(spec, instance) for spec in REGISTRY if spec.module for instance in instances(spec)]
 

@@ -39,7 +39,8 @@ def _package(module: str) -> str | None:
 
 
 def test_no_service_imports_another():
-    services = {spec.module.split(".")[2] for spec in REGISTRY if spec.module and spec.module.startswith("escher.services.")}
+    services = {spec.module.split(".")[2] for spec in REGISTRY
+                if spec.module and spec.module.startswith("escher.services.")}
     assert {"plant", "vision", "fel", "memory", "oracle", "recorder"} <= services
     crossings = []
     for folder in sorted((ROOT / "services").iterdir()):

@@ -10,6 +10,7 @@ import threading
 from pathlib import Path
 
 import pytest
+import thermometer
 
 from escher.bus import ZenohBus
 from escher.launch import harness
@@ -17,8 +18,6 @@ from escher.launch.harness import free_port
 from escher.node import query_config
 from escher.schemas import codec
 from escher.zconf import ZenohSettings
-
-import thermometer
 
 HERE = Path(__file__).resolve().parent
 

@@ -8,14 +8,13 @@ import re
 from pathlib import Path
 
 import pytest
+import thermometer
 import yaml
 
 from escher import security
 from escher.launch.stack import load_stack
 from escher.schemas.keys import KEY_SCHEMAS
 from escher.spec import REGISTRY, Port, Registry, ServiceSpec, generated_docs, process_identity
-
-import thermometer
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -30,6 +30,8 @@ from escher.schemas.codec import decode, encode
 from escher.schemas.messages import ConfigReply, ConfigRequest, JointCommand, JointState
 from escher.zconf import ZenohSettings
 
+pytestmark = pytest.mark.system
+
 ROOT = Path(__file__).resolve().parents[2]
 FILE = ROOT / "deploy" / "secure.yaml"
 
@@ -203,8 +205,8 @@ def test_acl_policy_binds_each_login_to_its_certificate_and_denies_by_default() 
     assert allowed("memory", "liveliness_token") == {"escher/*/alive/memory", "escher/*/lockstep/memory/memory",
                                                      *(f"{k}/@adv/**" for k in allowed("memory", "put"))}
     # Replies: its config, and the history its publishers keep of its own keys.
-    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set", "escher/*/plant/progress",
-                                         *plant, *(f"{k}/@adv/**" for k in plant)}
+    assert allowed("plant", "reply") == {"escher/*/plant/config", "escher/*/plant/config/set",
+                                         "escher/*/plant/progress", *plant, *(f"{k}/@adv/**" for k in plant)}
     assert allowed("vision", "reply") >= {"escher/*/vision/*/target"}
     assert allowed("view", "reply") == {"escher/*/view/config", "escher/*/view/config/set",
                                         "escher/*/view/progress"}  # its own queryables only
@@ -438,8 +440,13 @@ def test_history_on_the_plants_keys_comes_only_from_the_plant(material: security
     its forged samples locally (its puts are refused at the router), but its replies are
     refused too: a recorder's history holds the plant's clock only, and it does hold the
     plant's past (the default-deny policy grants the history machinery to the owner)."""
-    from zenoh.ext import CacheConfig, HistoryConfig, MissDetectionConfig
-    from zenoh.ext import declare_advanced_publisher, declare_advanced_subscriber
+    from zenoh.ext import (
+        CacheConfig,
+        HistoryConfig,
+        MissDetectionConfig,
+        declare_advanced_publisher,
+        declare_advanced_subscriber,
+    )
 
     from escher.schemas.messages import Clock
 
@@ -633,7 +640,7 @@ def test_only_a_service_answers_for_its_config(material: security.Material,
             bus = _session(material, intruder, endpoint)
             handles = []
             for expr, reply_key in ((key, key), (f"escher/{head}/**", key),
-                                    (f"escher/{head}/**", f"escher/*/plant/config")):
+                                    (f"escher/{head}/**", "escher/*/plant/config")):
                 def answer(query, reply_key=reply_key) -> None:
                     try:
                         query.reply(reply_key, forged)

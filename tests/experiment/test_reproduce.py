@@ -30,7 +30,8 @@ def test_plan_is_deterministic_and_complete():
 def test_each_controller_has_its_own_seed_and_the_probe_turns_learning_off(tmp_path):
     runs = {r.name: r for r in plan(0)}
     stack = compose(runs["saccades"], tmp_path, 7447, "h", tmp_path / "ck")
-    commands = {name: stack["services"][name]["command"] for name in stack["services"] if name.startswith(("fel-", "oracle-"))}
+    commands = {name: stack["services"][name]["command"] for name in stack["services"]
+                if name.startswith(("fel-", "oracle-"))}
     seeds = {name: cmd.split("--seed ")[1].split()[0] for name, cmd in commands.items()}
     assert len(set(seeds.values())) == 4, seeds
     frame = int(runs["saccades"].probe_from_s * 30)
@@ -74,6 +75,7 @@ def test_stack_has_one_process_per_service(tmp_path):
     assert stack["services"]["plant"]["depends_on"]["recorder"]["condition"] == "service_healthy"
 
 
+@pytest.mark.system
 @pytest.mark.timeout(1800)  # about 5 min on a quiet machine; a loaded one takes three times that
 def test_reproduce_quick_end_to_end(tmp_path):
     # As the README's Quick start runs it: no --out, so into reports/<date> under the

@@ -23,7 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from escher_support import poll_until
+from escher_support import free_port, poll_until
+
+from escher.bus import ZenohBus
+from escher.launch import harness
+from escher.launch.state import StatePaths
+from escher.node import query_config
 from escher.schemas.codec import decode, decode_any
 from escher.schemas.messages import (
     EYES,
@@ -39,17 +44,11 @@ from escher.services.experiment.plan import ADAPTIVE, HELD, Run
 from escher.services.experiment.score import (
     FOVEA_DEG,  # the scorer's acquisition criterion
 )
-from escher.launch import harness
 from escher.services.experiment.stack import compose
-from escher.spec import REGISTRY
 from escher.services.plant.stimuli import Scenario, SmoothLight
 from escher.services.recorder.read import Report, read_messages
-from escher_support import free_port
-
-from escher.bus import ZenohBus
+from escher.spec import REGISTRY
 from escher.zconf import ZenohSettings
-from escher.launch.state import StatePaths
-from escher.node import query_config
 
 CONTROLLERS = {joint: REGISTRY.get("fel").identity(joint) for joint in JOINTS}  # joint -> stack service name
 
@@ -98,8 +97,8 @@ class HeadStack:
         (self.root / "scenario.json").write_text(self.run.scenario.model_dump_json(indent=2))
         for name, body in stack["services"].items():
             body["restart"] = "on-failure"
-            body.setdefault("x-escher", {}).update(backoff_seconds=self.backoff, backoff_max_seconds=max(1.0, self.backoff),
-                                                   max_restarts=5)
+            body.setdefault("x-escher", {}).update(backoff_seconds=self.backoff,
+                                                   backoff_max_seconds=max(1.0, self.backoff), max_restarts=5)
             if name in CONTROLLERS.values():
                 body["command"] += f" --checkpoint-every {self.checkpoint_every}"
                 joint = next(j for j, n in CONTROLLERS.items() if n == name)
@@ -262,8 +261,13 @@ def load_series(paths: list[Path]) -> Series:
         messages += [decode_any(rec.payload) for rec in read_messages(path, report)]
         reports.append(report)
     n = 1 + max((m.frame for m in messages if isinstance(m, (GroundTruth, JointState))), default=-1)
-    nan = lambda: np.full(n, np.nan)
-    false = lambda: np.zeros(n, bool)
+
+    def nan() -> np.ndarray:
+        return np.full(n, np.nan)
+
+    def false() -> np.ndarray:
+        return np.zeros(n, bool)
+
     s = Series(frames=n, t=np.arange(n) / 30.0, truth=false(), vertical={e: nan() for e in EYES},
                ecc={e: nan() for e in EYES}, q={j: nan() for j in JOINTS}, held={j: false() for j in JOINTS},
                commanded={j: false() for j in JOINTS}, weight_norm={j: nan() for j in JOINTS},

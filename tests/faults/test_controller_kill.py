@@ -26,11 +26,11 @@ import math
 
 import numpy as np
 import pytest
-from escher.services.plant.core import PlantSettings
-from escher.services.plant.stimuli import SmoothLight
 from fault_support import HeadStack, Probe, head_run, load_series, outages, recovery
 
 from escher.node import query_config
+from escher.services.plant.core import PlantSettings
+from escher.services.plant.stimuli import SmoothLight
 
 # Simulated seconds of learning before the first fault: then the light moves at about
 # 4 deg/s (seed 1), so the hold costs tracking (at 12 s it is nearly still).
@@ -121,7 +121,10 @@ def test_a_killed_controller_is_held_restarted_and_recovers_from_its_checkpoint(
     rec0 = recovery(ref_error, f1, a1, min(f2, reference.frames))
     assert np.array_equal(ref_error[:f1], error[:f1]), "lockstep: the same run up to the fault"
     after = slice(a1, a1 + 150)  # the 5 s after the controller is back
-    rms = lambda e: float(np.sqrt(np.nanmean(e[after] ** 2)))
+
+    def rms(e: np.ndarray) -> float:
+        return float(np.sqrt(np.nanmean(e[after] ** 2)))
+
     apart = float(np.nanmax(np.abs(error[after] - ref_error[after])))
     report = "; ".join(
         f"{what}: held over frames {f}..{a} ({(a - f) / 30:.1f} s), peak {r.peak:.1f} deg; back in the "

@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from escher_support import poll_until
+
 from escher.launch.harness import free_port  # noqa: F401  (the one helper; tests import it from here)
 
 CHILD = Path(__file__).with_name("child.py")

@@ -13,6 +13,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
+from escher_support import free_port
 
 from escher.schemas.codec import decode_any
 from escher.schemas.messages import FelDiagnostics, JointCommand, Prototype
@@ -22,7 +23,7 @@ from escher.services.experiment.plan import ADAPTIVE, HELD, Run, _joints
 from escher.services.plant.stimuli import Gestures, Scenario
 from escher.services.recorder.read import Report, read_messages
 
-from escher_support import free_port
+pytestmark = pytest.mark.system
 
 HASHED = ("memory/category", "memory/answer", "memory/prototype/", "joint/")
 

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from memory_synth import stream
 
 from escher.services.memory.pattern import (
-    FrameSample, Gesture, PatternSpec, Segmenter, build_pattern, displacement, normalise, resample,
+    FrameSample,
+    Gesture,
+    PatternSpec,
+    Segmenter,
+    build_pattern,
+    displacement,
+    normalise,
+    resample,
 )
-
-from memory_synth import stream
 
 
 def test_segmenter_finds_the_known_gesture_boundaries():
@@ -33,10 +39,12 @@ def test_short_dropouts_stay_inside_a_gesture_and_blips_are_ignored():
 
 def test_displacement_of_position_and_velocity_commands():
     dt = np.full(3, 0.1)
-    np.testing.assert_allclose(displacement(np.array([1.0, 1.2, 0.0, 1.5]), ["position", "position", "hold", "position"], dt),
-                               [0.0, 0.2, 0.2, 0.5])
-    np.testing.assert_allclose(displacement(np.array([1.0, 2.0, 9.0, 1.0]), ["velocity", "velocity", "hold", "velocity"], dt),
-                               [0.0, 0.1, 0.3, 0.3])
+    np.testing.assert_allclose(
+        displacement(np.array([1.0, 1.2, 0.0, 1.5]), ["position", "position", "hold", "position"], dt),
+        [0.0, 0.2, 0.2, 0.5])
+    np.testing.assert_allclose(
+        displacement(np.array([1.0, 2.0, 9.0, 1.0]), ["velocity", "velocity", "hold", "velocity"], dt),
+        [0.0, 0.1, 0.3, 0.3])
 
 
 def test_resample_keeps_the_ends_and_gives_n_points():

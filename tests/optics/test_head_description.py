@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
-import json
 import subprocess
 from pathlib import Path
 
 import pytest
 import yaml
+from escher_support import escher_command
 
 from escher.services.optics import (
-    HeadConfig, HeadDescription, HeadFileError, LensModel, load_head, resolve_head,
+    HeadConfig,
+    HeadDescription,
+    HeadFileError,
+    LensModel,
+    load_head,
+    resolve_head,
 )
-
-from escher_support import escher_command
 
 HEADS = Path(__file__).resolve().parents[2] / "deploy" / "heads"
 VARIANTS = sorted(p for p in HEADS.glob("*.yaml") if p.name != "escher.yaml")
@@ -88,6 +91,7 @@ def test_a_head_is_named_by_path_relative_to_a_base_or_inline(tmp_path):
     assert resolve_head(None) == HeadDescription()
 
 
+@pytest.mark.system  # starts each service's process
 @pytest.mark.parametrize("service, extra", [("plant", []), ("vision", []), ("oracle", ["--joint", "pan"])])
 def test_the_cli_refuses_a_bad_head_file_in_one_line_with_exit_code_2(tmp_path, service, extra):
     """Before any bus is opened (no router needed): one line naming the file and the field."""

@@ -9,16 +9,16 @@ import argparse
 import numpy as np
 import pytest
 
+from escher.errors import ConfigError
 from escher.schemas.messages import EYES, JOINTS, EyeTruth, GroundTruth
 from escher.service import build_parser
-from escher.services.oracle import service as oracle_service
-from escher.errors import ConfigError
-from escher.services.oracle.predict import TargetPredictor
-from escher.services.oracle.service import OracleJoint
 from escher.services.optics.kinematics import HeadConfig, eye_pose
 from escher.services.optics.lens import LensModel
-from escher.services.oracle.gaze import OracleGaze
 from escher.services.optics.truth import eye_truth
+from escher.services.oracle import service as oracle_service
+from escher.services.oracle.gaze import OracleGaze
+from escher.services.oracle.predict import TargetPredictor
+from escher.services.oracle.service import OracleJoint
 
 LENS, CONFIG = LensModel(), HeadConfig()
 Q0 = {"pan": 0.05, "tilt": -0.03, "vergence_left": 0.02, "vergence_right": -0.04}

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from escher.services.optics import kinematics as K
-from escher.services.plant.head import CommandError, Head
 from escher.services.optics.lens import LensModel
+from escher.services.plant.head import CommandError, Head
 
 LENS = LensModel()
 POSES = [

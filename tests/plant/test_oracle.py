@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from escher.services.plant.head import Head
 from escher.services.optics.lens import LensModel
-from escher.services.oracle.gaze import OracleGaze
-from escher.services.plant.stimuli import Scenario, SmoothLight, make_stimulus
 from escher.services.optics.truth import head_truth
+from escher.services.oracle.gaze import OracleGaze
+from escher.services.plant.head import Head
+from escher.services.plant.stimuli import Scenario, SmoothLight, make_stimulus
 
 LENS = LensModel()
 

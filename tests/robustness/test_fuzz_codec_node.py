@@ -11,18 +11,24 @@ import threading
 
 import numpy as np
 import pytest
+from bad_payloads import ANY_SCHEMA_MUTATIONS, EXAMPLES, MUTATIONS, bad_payload, clock, command, observation
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import model_validator
 
-from bad_payloads import ANY_SCHEMA_MUTATIONS, EXAMPLES, MUTATIONS, bad_payload, clock, command, observation
 from escher.bus import MemoryBus
 from escher.errors import DecodeError
 from escher.node import Node, query_config
 from escher.schemas import codec, keys
 from escher.schemas.base import Message
 from escher.schemas.messages import (
-    EYES, MAX_FLOW, MAX_PIXELS, MAX_TIME, Frame, JointCommand, TargetObservation,
+    EYES,
+    MAX_FLOW,
+    MAX_PIXELS,
+    MAX_TIME,
+    Frame,
+    JointCommand,
+    TargetObservation,
 )
 
 PURE = settings(max_examples=150, deadline=None, derandomize=True, database=None)
@@ -81,7 +87,8 @@ bounded = st.floats(-MAX_PIXELS, MAX_PIXELS, allow_nan=False)
 
 
 @PURE
-@given(error=st.tuples(bounded, bounded), flow=st.tuples(st.floats(-MAX_FLOW, MAX_FLOW), st.floats(-MAX_FLOW, MAX_FLOW)),
+@given(error=st.tuples(bounded, bounded),
+       flow=st.tuples(st.floats(-MAX_FLOW, MAX_FLOW), st.floats(-MAX_FLOW, MAX_FLOW)),
        t=st.floats(0, MAX_TIME), frame=st.integers(0, 2**62))
 def test_extreme_values_within_the_bounds_round_trip_exactly(error, flow, t, frame):
     obs = TargetObservation(t=t, frame=frame, eye="left", seen=True, centroid=error, error=error, target_flow=flow)

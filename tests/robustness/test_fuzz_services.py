@@ -10,24 +10,46 @@ import argparse
 import itertools
 import math
 import queue
-import traceback
 import random
+import traceback
 
 import numpy as np
 import pytest
+from bad_payloads import (
+    ANY_SCHEMA_MUTATIONS,
+    EXAMPLES,
+    bad_payload,
+    clock,
+    command,
+    joint_state,
+    observation,
+    prototype,
+    small_frame,
+    truth,
+)
+from fuzz_harness import Running, fuzz, interleave
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bad_payloads import (
-    ANY_SCHEMA_MUTATIONS, EXAMPLES, bad_payload, clock, command, joint_state, observation, prototype, small_frame,
-    truth,
-)
 from escher.schemas import codec, keys
 from escher.schemas.messages import (
-    EYES, JOINTS, MAX_ANGLE, MAX_COMMAND, MAX_FLOW, MAX_PIXELS, Category, EyeTruth, FelDiagnostics, Frame,
-    GroundTruth, JointCommand, JointReading, JointState, Prototype, TargetObservation,
+    EYES,
+    JOINTS,
+    MAX_ANGLE,
+    MAX_COMMAND,
+    MAX_FLOW,
+    MAX_PIXELS,
+    Category,
+    EyeTruth,
+    FelDiagnostics,
+    Frame,
+    GroundTruth,
+    JointCommand,
+    JointReading,
+    JointState,
+    Prototype,
+    TargetObservation,
 )
-from fuzz_harness import Running, fuzz, interleave
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -135,7 +157,8 @@ def test_vision_drops_every_bad_frame_and_answers_every_good_one(scene_images):
             svc.put(keys.camera(eye), payload)
         reply = svc.config()
         node_refused = refuse.count("other_eye")
-        assert counts(reply, key) == (dropped + len(bad) + len(refuse), received + len(goods) + len(refuse) - node_refused)
+        assert counts(reply, key) == (dropped + len(bad) + len(refuse),
+                                      received + len(goods) + len(refuse) - node_refused)
         assert [(o.eye, o.frame) for o in answers[n:]] == [(eye, f.frame) for f in goods]
 
     runs: list[int] = []
@@ -155,8 +178,8 @@ def in_limits(state: JointState, limits) -> list[str]:
 def test_plant_in_lockstep_refuses_bad_commands_and_no_command_moves_a_joint_out_of_its_limits():
     """Four fake controllers (participant tokens) answer every frame with an extreme but
     valid command per joint, among malformed, stale and mislabelled ones."""
-    from escher.services.plant import service as plant_service
     from escher.services.optics.kinematics import HeadConfig
+    from escher.services.plant import service as plant_service
 
     limits = HeadConfig().limits
     states: queue.Queue[JointState] = queue.Queue()
@@ -315,7 +338,8 @@ def test_memory_drops_bad_inputs_and_categorises_every_gesture_of_extreme_but_va
     svc = Running("memory", HEAD, lambda node: memory_service.run(node, args))
     categories: list[Category] = []
     svc.subscribe(keys.CATEGORY, lambda _k, p: categories.append(codec.decode(p, Category)))
-    inputs = {**{keys.target(e): observation(eye=e) for e in EYES}, **{keys.command(j): command(joint=j) for j in JOINTS}}
+    inputs = {**{keys.target(e): observation(eye=e) for e in EYES},
+              **{keys.command(j): command(joint=j) for j in JOINTS}}
     frames = itertools.count()
 
     @fuzz(20)
@@ -343,9 +367,10 @@ def test_memory_drops_bad_inputs_and_categorises_every_gesture_of_extreme_but_va
                 goods[keys.target(eye)] = [codec.encode(TargetObservation(
                     t=k / 30, frame=k, eye=eye, seen=visible, centroid=(240.0, 240.0) if visible else None,
                     target_flow=(flows[0] * rng.random(), flows[1]) if visible else (0.0, 0.0)))]
-            for j, kind, value in zip(JOINTS, kinds, values):
+            for j, kind, value in zip(JOINTS, kinds, values, strict=True):
                 goods[keys.command(j)] = [codec.encode(JointCommand(
-                    t=k / 30, frame=k, joint=j, kind=kind, value=value * rng.choice([1.0, -1.0, 0.5]), mode="adaptive"))]
+                    t=k / 30, frame=k, joint=j, kind=kind, value=value * rng.choice([1.0, -1.0, 0.5]),
+                    mode="adaptive"))]
             for key in inputs:
                 mine = payloads[key] if i == 0 else []
                 for payload in interleave(rng, mine, goods[key]):
@@ -367,8 +392,8 @@ def test_memory_drops_bad_inputs_and_categorises_every_gesture_of_extreme_but_va
 
 @pytest.mark.parametrize("source", ["truth", "vision"])
 def test_oracle_drops_bad_inputs_and_every_command_it_sends_is_within_the_joint_limits(source):
-    from escher.services.oracle import service as oracle_service
     from escher.services.optics.kinematics import HeadConfig
+    from escher.services.oracle import service as oracle_service
 
     limits = HeadConfig().limits
     args = parse(oracle_service, "--joint", "tilt", "--input", source)
@@ -392,14 +417,14 @@ def test_oracle_drops_bad_inputs_and_every_command_it_sends_is_within_the_joint_
         payloads = {key: [d.draw(bad_payload(inputs[key])) for kk, d in bad if kk == key] for key in inputs}
         if source == "truth":
             eyes = {e: EyeTruth(visible=p is not None, horizontal=0.0, vertical=0.0, eccentricity=0.0, distance=1.0,
-                                pixel=p) for e, p in zip(EYES, pixels)}
+                                pixel=p) for e, p in zip(EYES, pixels, strict=True)}
             goods = {keys.TRUTH: [GroundTruth(t=k / 30, frame=k, present=True, eyes=eyes, joints=q)]}
             if no_joints:  # valid (a real head has no truth), but useless to the oracle: refused
                 payloads[keys.TRUTH].append(codec.encode(GroundTruth(t=k / 30, frame=k, present=True, eyes=eyes)))
         else:
             goods = {keys.JOINTS: [JointState(t=k / 30, frame=k, joints={j: JointReading(q=v, qdot=0.0)
                                                                           for j, v in q.items()})]}
-            for e, p in zip(EYES, pixels):
+            for e, p in zip(EYES, pixels, strict=True):
                 goods[keys.target(e)] = [TargetObservation(t=k / 30, frame=k, eye=e, seen=p is not None, centroid=p)]
         n = len(commands)
         for key in inputs:
@@ -487,7 +512,8 @@ def test_view_drops_bad_inputs_on_every_key_and_takes_every_valid_one():
     from escher.services.view.service import run as view_run
 
     svc = Running("view", HEAD, lambda node: view_run(node, ViewOptions()))
-    inputs = {**{keys.camera(e): small_frame(eye=e) for e in EYES}, **{keys.target(e): observation(eye=e) for e in EYES},
+    inputs = {**{keys.camera(e): small_frame(eye=e) for e in EYES},
+              **{keys.target(e): observation(eye=e) for e in EYES},
               keys.diagnostics("pan"): EXAMPLES[FelDiagnostics], keys.diagnostics("tilt"): EXAMPLES[FelDiagnostics]}
     valid = {"frames": 0, "observations": 0, "diagnostics": 0}
 

@@ -11,15 +11,15 @@ import threading
 from collections.abc import Iterator
 
 import pytest
-from escher.schemas import codec, keys
-from escher.schemas.messages import ConfigRequest, Frame, TargetObservation
-from escher.services.vision import service
-from escher.services.vision.spec import SPEC
-from escher.services.vision.scenes import Scene, light, rest_joints
 
 from escher.bus import MemoryBus
 from escher.node import Node, query_config
+from escher.schemas import codec, keys
+from escher.schemas.messages import ConfigRequest, Frame, TargetObservation
 from escher.service import identity
+from escher.services.vision import service
+from escher.services.vision.scenes import Scene, light, rest_joints
+from escher.services.vision.spec import SPEC
 
 HEAD = "vt"
 
@@ -82,7 +82,7 @@ def envelope(header: dict, data: bytes) -> bytes:
 
 def test_every_frame_of_both_eyes_is_answered_with_its_index_and_time(running: Running, scene: Scene):
     left, right = frames(scene, "left", 3), frames(scene, "right", 3)
-    for fl, fr in zip(left, right):
+    for fl, fr in zip(left, right, strict=True):
         running.send("left", codec.encode(fl))
         running.send("right", codec.encode(fr))
     answers = running.wait_answers(6)
