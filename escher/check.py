@@ -236,7 +236,10 @@ def check_service(spec: ServiceSpec, argv: list[str] | None = None, *, frames: i
     if not thread.is_alive() and errors:
         report.problems.append(f"stopped on input: {errors[0]!r}")
     if thread.is_alive():  # (a bounded run may have finished on its own: nothing to ask)
-        _check_config(report, node, net, name)
+        config = Report(name)
+        _check_config(config, node, net, name)
+        if thread.is_alive() or errors:  # (it may finish while being asked)
+            report.problems += config.problems
     node.request_stop()
     thread.join(stop_within)
     if thread.is_alive():
