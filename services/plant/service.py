@@ -237,10 +237,11 @@ def _run_clock(node: Node, args: argparse.Namespace, core: PlantCore, pubs: _Pub
         node.log.error("only %s of %d controllers came up", sorted(barrier.joints - {MEMORY}), args.participants)
         return 1
     last = _last_frame(args, core)
-    node.log.info("%s clock, %.0f Hz, delay %.0f ms, scenario %s (seed %d)", core.settings.clock,
+    # (a simulated head has a scenario; the Driver seam itself does not: a real head's driver)
+    scenario = getattr(core.driver, "scenario", None)
+    node.log.info("%s clock, %.0f Hz, delay %.0f ms, %s", core.settings.clock,
                   core.settings.frame_rate_hz, core.settings.delay_s * 1e3,
-                  # (the plant runs a SimDriver: the Driver seam itself has no scenario)
-                  core.driver.scenario.name, core.driver.scenario.seed)  # type: ignore[attr-defined]
+                  f"scenario {scenario.name} (seed {scenario.seed})" if scenario else "a real head")
     if core.settings.clock == "lockstep":
         _lockstep(node, core, pubs, barrier, last, args.startup_timeout, paced)
     else:
