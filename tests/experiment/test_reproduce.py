@@ -176,6 +176,7 @@ def test_only_memory_reruns_the_memory_runs_alone_and_plans_them(tmp_path, monke
 def test_a_run_starts_even_where_a_stale_launcher_state_names_a_live_pid(tmp_path, monkeypatch):
     """A copied report folder keeps each run's launcher state; its pid may belong to a live
     process by now. Rerunning into it must not find the stack "already up"."""
+    from escher.launch import harness
     from escher.services.experiment import stack as stack_mod
 
     run_dir = tmp_path / "run"
@@ -189,6 +190,6 @@ def test_a_run_starts_even_where_a_stale_launcher_state_names_a_live_pid(tmp_pat
         (run_dir / "run.mcap").write_bytes(b"x")
         return subprocess.CompletedProcess(cmd, 0)
 
-    monkeypatch.setattr(stack_mod.subprocess, "run", fake_run)
+    monkeypatch.setattr(harness.subprocess, "run", fake_run)
     stack_mod.launch("r", {"name": "escher-h", "services": {}}, "{}", run_dir)
     assert seen["state"] == [], "the stale state was removed before the stack started"
