@@ -51,6 +51,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from escher.atomic import atomic_writer
 from escher.errors import EscherError
+from escher.params import updated
 from escher.schemas.messages import JOINTS, MAX_PLAYBACK_FRAMES, ControllerMode, Prototype
 
 from .network import Network
@@ -94,8 +95,8 @@ class FelParams(BaseModel):
     gain: float = Field(3e-4, ge=0, le=1, description="reflex gain, rad per px (position)")
     velocity_gain: float = Field(3e-4, ge=0, le=1, description="reflex, rad/s per px/s (velocity)")
     velocity_position_gain: float = Field(4.5e-3, ge=0, le=1, description="reflex, rad/s per px (velocity)")
-    hidden: int = Field(12, ge=1, le=256)
-    learning_rate: float = Field(0.02, ge=0, le=10)
+    hidden: int = Field(12, ge=1, le=256, description="hidden units of the paper's network")
+    learning_rate: float = Field(0.02, ge=0, le=10, description="the network's learning rate")
     momentum: float = Field(0.8, ge=0, lt=1)
     weight_decay: float = Field(
         1e-4, ge=0, le=0.1,
@@ -287,10 +288,7 @@ class FelController:
 
     def update_params(self, updates: dict[str, object]) -> None:
         """Change settable parameters (validated together; nothing changes on error)."""
-        fixed = sorted(set(updates) - set(SETTABLE))
-        if fixed:
-            raise ValueError(f"parameters {fixed} cannot change at run time; settable: {list(SETTABLE)}")
-        self.params = FelParams.model_validate({**self.params.model_dump(), **updates})
+        self.params = updated(self.params, updates, SETTABLE)
 
     def config(self) -> dict[str, float | int | bool | str]:
         p = self.params

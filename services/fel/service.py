@@ -20,6 +20,7 @@ from escher.argtypes import positive_seconds
 from escher.errors import ConfigError
 from escher.lockstep import declare_participant
 from escher.node import Node
+from escher.params import add_flags, from_flags
 from escher.schemas import keys
 from escher.schemas.messages import (
     JOINTS,
@@ -33,7 +34,7 @@ from escher.schemas.messages import (
 )
 from escher.spec import state_dir
 
-from .core import LEARNERS, MODES, CheckpointError, FelController, FelParams, Step
+from .core import MODES, CheckpointError, FelController, FelParams, Step
 from .signals import FrameGather
 from .spec import SPEC
 
@@ -42,27 +43,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--joint", required=True, choices=JOINTS)
     parser.add_argument("--mode", choices=MODES, default="adaptive")
     parser.add_argument("--control", choices=["position", "velocity"], default="position")
-    parser.add_argument("--gain", type=float, help="reflex gain, rad per px (default 3e-4)")
-    parser.add_argument("--learning-rate", type=float, help="default 0.02")
-    parser.add_argument("--hidden", type=int, help="hidden units (default 12)")
-    parser.add_argument("--weight-decay", type=float,
-                        help="share of each weight removed per update (default 1e-4)")
-    parser.add_argument("--delay-frames", type=int, help="loop delay in frames (default 2)")
+    # The model's own flags: type, bounds, choices, help and default come from FelParams.
+    add_flags(parser, FelParams, FLAGS, flags={"radial_predict": "--predict"})
     parser.add_argument("--schedule", type=_schedule, default=[], metavar="MODE@FRAME[,...]",
                         help="mode changes at given frames, e.g. adaptive@600 (freeze, then release)")
-    parser.add_argument("--efference-copy", action=argparse.BooleanOptionalAction, default=None,
-                        help="feed the network its last two commands (default on)")
-    parser.add_argument("--learner", choices=LEARNERS,
-                        help="inverse model: the paper's network (paper, default) or a population "
-                             "code with completion-gated credit (radial; position control only)")
-    parser.add_argument("--predict", dest="radial_predict", action=argparse.BooleanOptionalAction, default=None,
-                        help="radial: lead a moving target by its motion estimated from the joint's "
-                             "own signals (default on)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", metavar="FILE",
                         help="weights file (default .escher/checkpoints/<head>/fel-<joint>.npz; 'none' disables)")
     parser.add_argument("--checkpoint-every", type=positive_seconds, default=1.0,
                         help="wall seconds between checkpoints (a save takes about 1 ms)")
+
+
+# FelParams fields with a flag of their own (the rest keep the model's defaults; the
+# settable ones change at run time through the config queryable).
+FLAGS = ("gain", "learning_rate", "hidden", "weight_decay", "delay_frames", "efference_copy", "learner",
+         "radial_predict")
 
 
 def _schedule(text: str) -> list[tuple[int, str]]:
@@ -78,10 +73,7 @@ def _schedule(text: str) -> list[tuple[int, str]]:
 
 def params_from_args(args: argparse.Namespace) -> FelParams:
     values: dict[str, object] = {"joint": args.joint, "control": args.control, "seed": args.seed}
-    for name in ("gain", "learning_rate", "hidden", "weight_decay", "delay_frames", "efference_copy",
-                 "learner", "radial_predict"):
-        if getattr(args, name) is not None:
-            values[name] = getattr(args, name)
+    values.update(from_flags(args, FLAGS))
     try:
         return FelParams.model_validate(values)
     except ValidationError as exc:  # a combination of flags no controller can run with

@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from escher.params import updated
 from escher.schemas.messages import EYES, MAX_FLOW, Frame, Scalar, TargetObservation
 from escher.services.optics.lens import LensModel
 from escher.services.vision.egomotion import FlowTracker, ego_displacement
@@ -90,10 +91,7 @@ class VisionConfig(BaseModel):
 
     def updated(self, changes: dict[str, Scalar]) -> VisionConfig:
         """A copy with ``changes`` applied and validated; ValueError names unknown keys."""
-        unknown = set(changes) - set(type(self).model_fields)
-        if unknown:
-            raise ValueError(f"unknown vision parameters {sorted(unknown)}; known: {sorted(type(self).model_fields)}")
-        return type(self).model_validate({**self.model_dump(), **changes})
+        return updated(self, changes, type(self).model_fields)  # (every one is settable)
 
     def lens(self, datasheet: LensModel | None = None) -> LensModel:
         """The datasheet lens (default: ESCHeR's) at this config's frame size."""

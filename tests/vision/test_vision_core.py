@@ -121,7 +121,7 @@ def test_rgb_and_padded_rows_are_accepted(scene: Scene):
 
 
 def test_config_refuses_unknown_or_invalid_parameters():
-    with pytest.raises(ValueError, match="unknown vision parameters"):
+    with pytest.raises(ValueError, match="unknown parameters"):
         VisionConfig().updated({"treshold": 10})
     with pytest.raises(ValueError):
         VisionConfig().updated({"threshold": 300})
