@@ -203,6 +203,12 @@ class ZenohBus:
             self._publishers.clear()
         self.session.close()
 
+    def __enter__(self) -> "ZenohBus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
 
 # --------------------------------------------------------------------------- memory
 
@@ -329,3 +335,9 @@ class MemoryBus:
             handle.undeclare()
         self._own.clear()
         self.closed = True
+
+    def __enter__(self) -> "MemoryBus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -71,3 +71,20 @@ def test_the_runtime_names_no_service():
             continue  # the command line gathers the tools' subcommands (router, view, reproduce, ...)
         named = {m for m in _imports(path) if _package(m)}
         assert not named, f"{path.relative_to(ROOT)} imports {named}"
+
+
+def test_only_the_transport_seam_imports_zenoh():
+    """Everything else talks to a :class:`escher.bus.Bus` (and so runs on the in-memory one)."""
+    users = sorted(str(path.relative_to(ROOT)) for folder in ("escher", "services", "schemas", "benchmarks")
+                   for path in (ROOT / folder).rglob("*.py")
+                   if any(m == "zenoh" or m.startswith("zenoh.") for m in _imports(path)))
+    assert users == ["escher/bus.py", "escher/zconf.py"]
+
+
+def test_a_bus_closes_as_a_context_manager():
+    from escher.bus import MemoryBus
+
+    with MemoryBus() as bus:
+        bus.token("escher/t/alive/x")
+        assert bus.alive("escher/t/**")
+    assert bus.closed and not MemoryBus(bus).alive("escher/t/**")
