@@ -207,25 +207,20 @@ def run(node: Node, args: argparse.Namespace) -> int:
 
 
 def _spin(node: Node, args: argparse.Namespace, recorder: Recorder, report_writes) -> None:
-    start = time.monotonic()
-    flush = args.flush_interval if args.flush_interval and args.flush_interval > 0 else None
-    next_flush = start + (flush or 0.0)
-    done = (lambda: recorder.messages >= args.count) if args.count else None
-    while not node.stopping:
-        now = time.monotonic()
-        step = 0.5 if flush is None else max(0.0, next_flush - now)
-        if args.duration is not None:
-            left = start + args.duration - now
-            if left <= 0:
-                return
-            step = min(step, left)
-        if node.spin(done, timeout=max(step, 0.001)) and done is not None:
-            return
-        if flush is not None and time.monotonic() >= next_flush:
+    """Record until stopped, ``--count`` messages or ``--duration`` seconds, flushing every
+    ``--flush-interval`` (timers on the spin thread)."""
+    if args.flush_interval and args.flush_interval > 0:
+        def flush() -> None:
             errors = recorder.write_errors
             recorder.flush()
             report_writes(recorder.write_errors != errors)
-            next_flush = time.monotonic() + flush
+
+        node.every(args.flush_interval, flush)
+    if args.duration is not None:
+        if args.duration <= 0:
+            return
+        node.every(args.duration, node.request_stop)
+    node.spin((lambda: recorder.messages >= args.count) if args.count else None)
 
 
 def _drain(node: Node, budget: float = 2.0) -> None:
