@@ -233,15 +233,16 @@ class Registry:
         self._specs.pop(name, None)
 
 
-def load_object(reference: str) -> object:
-    """``package.module:ATTRIBUTE`` → the attribute (a bad reference is a ConfigError)."""
+def load_object(reference: str, what: str = ENV) -> object:
+    """``package.module:ATTRIBUTE`` → the attribute (a bad reference is a ConfigError naming
+    ``what`` asked for it)."""
     module, sep, attribute = reference.partition(":")
     if not sep or not module or not attribute:
-        raise ConfigError(f"{ENV}: expected module:ATTRIBUTE, got {reference!r}")
+        raise ConfigError(f"{what}: expected module:ATTRIBUTE, got {reference!r}")
     try:
         return getattr(importlib.import_module(module), attribute)
     except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"{ENV}: cannot load {reference!r}: {exc}") from exc
+        raise ConfigError(f"{what}: cannot load {reference!r}: {exc}") from exc
 
 
 def _checked(obj: object, where: str) -> ServiceSpec:

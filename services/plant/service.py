@@ -15,9 +15,12 @@ from __future__ import annotations
 
 import argparse
 import queue
+import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
 import cv2
 
@@ -28,9 +31,11 @@ from escher.schemas import keys
 from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState, MemoryAnswer
 from escher.services.optics.description import HeadDescription, load_head, resolve_head
 from escher.services.optics.kinematics import HeadConfig
+from escher.spec import load_object
 
+from .check_driver import check_driver
 from .core import Capture, PlantCore, PlantSettings
-from .driver import SimDriver
+from .driver import Driver, SimDriver
 from .stimuli import FixedLight, Scenario, SmoothLight
 
 
@@ -54,6 +59,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--startup-timeout", type=float, default=30.0)
     parser.add_argument("--cv-threads", type=int, default=1,
                         help="OpenCV threads for image formation (default 1: the other core serves vision)")
+    parser.add_argument("--driver", metavar="MODULE:FACTORY",
+                        help="the head's driver: FACTORY(scenario, head description) returns one "
+                             "(see services/plant/driver.py); default: the simulated head")
+    parser.add_argument("--check-driver", action="store_true",
+                        help="check the driver against the driver seam (it moves each joint by 2 "
+                             "degrees), print what is wrong, and exit: 0 if it conforms")
     bound = parser.add_mutually_exclusive_group()
     bound.add_argument("--frames", type=int, help="stop after this many frames")
     bound.add_argument("--duration", type=float, help="stop after this many simulated seconds")
@@ -90,9 +101,39 @@ def head_from_args(args: argparse.Namespace, scenario: Scenario) -> HeadDescript
     return described
 
 
+def sim_driver(scenario: Scenario, described: HeadDescription) -> Driver:
+    """The default driver factory: the simulated head."""
+    return SimDriver(scenario, described.head, described.lens)
+
+
+def driver_factory(args: argparse.Namespace) -> Callable[[Scenario, HeadDescription], Driver]:
+    """``--driver MODULE:FACTORY``, else the simulated head (a bad reference: ConfigError)."""
+    if not args.driver:
+        return sim_driver
+    factory = load_object(args.driver, what="--driver")
+    if not callable(factory):
+        raise ConfigError(f"--driver {args.driver}: not a callable factory")
+    return cast(Callable[[Scenario, HeadDescription], Driver], factory)
+
+
 def check_arguments(args: argparse.Namespace) -> None:
-    """Before the bus opens: a scenario or head file that cannot be used is one line (exit 2)."""
-    head_from_args(args, scenario_from_args(args))
+    """Before the bus opens: a scenario or head file that cannot be used, or a driver that
+    cannot be loaded, is one line (exit 2). ``--check-driver`` checks the driver and exits."""
+    scenario = scenario_from_args(args)
+    described = head_from_args(args, scenario)
+    factory = driver_factory(args)
+    if args.check_driver:
+        driver = factory(scenario, described)
+        try:
+            problems = check_driver(driver, period=1.0 / described.head.frame_rate_hz,
+                                    watchdog_s=described.head.watchdog_s)
+        finally:
+            driver.close()
+        for problem in problems:
+            print(f"driver: {problem}", file=sys.stderr)
+        print(f"the driver {'conforms' if not problems else 'breaks the driver seam'} "
+              f"({args.driver or 'the simulated head'})")
+        raise SystemExit(1 if problems else 0)
 
 
 OUTBOX = 4  # realtime: batches (about two frames) waiting to be put, at most
@@ -169,7 +210,7 @@ def run(node: Node, args: argparse.Namespace) -> int:
     settings = PlantSettings(clock=args.clock, frame_rate_hz=described.head.frame_rate_hz, delay_s=args.delay,
                              answer_timeout_s=args.answer_timeout)
     cv2.setNumThreads(max(0, args.cv_threads))
-    driver = SimDriver(scenario, described.head, described.lens)
+    driver = driver_factory(args)(scenario, described)
     if described != HeadDescription():
         node.log.info("head %s: %s", described.name, described.model_dump_json(exclude={"name"}))
     core = PlantCore(driver, settings)
