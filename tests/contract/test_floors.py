@@ -6,9 +6,9 @@
   adapter: it is driven by calls, so it is tested without Zenoh;
 - the framework's runtime (``escher/`` but its command line, which gathers the tools'
   subcommands) names no service module.
-The experiment package is a tool, not a service: it composes stacks of services and
-scores their recordings, so it may read their pure modules (scenarios, the map's maths,
-the recording reader)."""
+The experiment package and the Gymnasium environment are tools, not services: they compose
+stacks of services (and score their recordings), so they may read their pure modules
+(scenarios, the map's maths, the recording reader)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from escher.spec import REGISTRY
 
 ROOT = Path(__file__).resolve().parents[2]
 LIBRARIES = {"optics"}
-TOOLS = {"experiment"}
+TOOLS = {"experiment", "gym"}  # (they compose services: stacks, scenarios)
 RUNTIME_ONLY = {"node", "bus", "lockstep"}
 
 
