@@ -12,6 +12,7 @@ from escher.spec import REGISTRY, ServiceSpec
 CASES = [(spec, instance) for spec in REGISTRY if spec.module for instance in instances(spec)]
 
 
+@pytest.mark.system  # (every service's core runs: the plant's simulation, vision's flow, ...)
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize(("spec", "instance"), CASES,
                          ids=[spec.identity(instance) for spec, instance in CASES])

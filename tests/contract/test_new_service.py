@@ -20,6 +20,7 @@ from escher.schemas import codec
 from escher.zconf import ZenohSettings
 
 HERE = Path(__file__).resolve().parent
+pytestmark = pytest.mark.system
 
 
 @pytest.mark.timeout(240)
