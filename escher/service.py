@@ -101,6 +101,15 @@ def main(name: str, argv: list[str]) -> int:
         print(f"escher run {name}: {exc}", file=sys.stderr)
         return 2
     service = identity(REGISTRY.get(name), args)
+    token = f"{keys.head_prefix(args.head)}/{keys.alive(service)}"
+    if bus.alive(token):
+        # Two processes of one name on one head would share its keys (two plants, two
+        # clocks; two controllers of a joint writing one checkpoint): the second goes.
+        bus.close()
+        print(f"escher run {name}: {service} of head {args.head!r} is already alive on this "
+              f"router ({token}); stop it first, or give this head another name (--head, "
+              "ESCHER_HEAD)", file=sys.stderr)
+        return 1
     node = Node(service, args.head, bus)
     install_signal_handlers(node)
     try:

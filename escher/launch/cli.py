@@ -71,10 +71,23 @@ def cmd_up(args: argparse.Namespace) -> int:
     if previous is not None and previous.launcher_pid != os.getpid() and \
             launcher_alive(previous):
         raise EscherError(f"stack {stack.name} is already up (launcher pid "
-                          f"{previous.launcher_pid}); run `escher down` first")
+                          f"{previous.launcher_pid}, file {previous.file}); `escher down "
+                          f"{previous.file}` stops it, or start this one under another "
+                          "name (-p), port (ESCHER_PORT) and head (ESCHER_HEAD)")
     if args.detach:
         return _detach(args, stack, paths)
-    return Supervisor(stack, _options(args), paths).run()
+    # Two launchers of one project at once (two `up` racing past the check above): the
+    # second finds the lock taken. The kernel drops it when the launcher exits.
+    lock = paths.lock()
+    if lock is None:
+        message = f"stack {stack.name} is already up (another launcher holds {paths.root})"
+        if args.ready_fd is not None:
+            os.write(args.ready_fd, f"error: {message}\n".encode())
+        raise EscherError(message)
+    try:
+        return Supervisor(stack, _options(args), paths).run()
+    finally:
+        os.close(lock)
 
 
 def _detach(args: argparse.Namespace, stack: Stack, paths: StatePaths) -> int:

@@ -34,8 +34,9 @@ DEFAULT_FILES = ("compose.yaml", "compose.yml", "docker-compose.yaml", "docker-c
 
 
 def resolve_paths(file: str | None, project: str | None, host: str | None = None) -> StatePaths:
-    """The state dir of the stack named by a file, a project name, or the current folder
-    (with ``host``: that host's share of a multi-host stack)."""
+    """The state dir of the stack named by a file, a project name, or the current folder's
+    compose file; else the one stack that is up (with ``host``: that host's share of a
+    multi-host stack). The state dir does not depend on where one stands."""
     if file is not None:
         return StatePaths(load_stack(file, project=project, host=host).state_dir())
     if project is not None:
@@ -45,12 +46,22 @@ def resolve_paths(file: str | None, project: str | None, host: str | None = None
         if Path(name).is_file():
             return StatePaths(load_stack(name).state_dir())
     root = state_dir_for("_").parent
-    found = sorted(p.parent.name for p in root.glob("*/state.json")) if root.is_dir() else []
-    if len(found) == 1:
-        return StatePaths(root / found[0])
-    known = f"known projects under {root}: {', '.join(found)}" if found else \
-        f"no project has run under {root}"
-    raise StackError(f"which stack? give a stack FILE or -p PROJECT ({known})")
+    known = sorted(p.parent.name for p in root.glob("*/state.json")) if root.is_dir() else []
+    up = [name for name in known if _is_up(StatePaths(root / name))]
+    if len(up) == 1:
+        return StatePaths(root / up[0])
+    if not known:
+        return StatePaths(root)  # nothing has run: an empty table, nothing to stop
+    which = f"stacks up: {', '.join(up)}" if up else f"none is up (known: {', '.join(known)})"
+    raise StackError(f"which stack? give a stack FILE or -p PROJECT ({which})")
+
+
+def _is_up(paths: StatePaths) -> bool:
+    try:
+        state = paths.read()
+    except ValueError:  # a damaged state file: not a stack that is up
+        return False
+    return state is not None and launcher_alive(state)
 
 
 def launcher_alive(state: StackState) -> bool:
@@ -142,8 +153,13 @@ def ps_rows(state: StackState, alive: bool) -> list[dict[str, object]]:
 def ps(paths: StatePaths, as_json: bool, out: IO[str] = sys.stdout) -> int:
     """Print the services' table (NAME STATE PID RESTARTS HEALTH UPTIME) or JSON."""
     state = paths.read()
-    if state is None:
-        raise StackError(f"no stack has run in {paths.root}")
+    if state is None:  # nothing has run: an empty table, as compose shows
+        if as_json:
+            out.write(json.dumps({"project": paths.root.name, "launcher_pid": None,
+                                  "launcher_running": False, "services": []}, indent=1) + "\n")
+        else:
+            out.write("NAME  STATE  PID  RESTARTS  HEALTH  UPTIME\n")
+        return 0
     alive = launcher_alive(state)
     rows = ps_rows(state, alive)
     if as_json:

@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -125,10 +127,42 @@ def up(stack: Mapping[str, Any] | Path, folder: Path, env: Mapping[str, str] | N
 def run(stack: Mapping[str, Any] | Path, folder: Path, *, exit_code_from: str, log: Path,
         env: Mapping[str, str] | None = None, timeout: float = 1800.0) -> int:
     """Run ``stack`` in the foreground until ``exit_code_from`` exits (``escher up
-    --exit-code-from``), with the launcher's output in ``log``; returns its exit code."""
+    --exit-code-from``), with the launcher's output in ``log``; returns its exit code
+    (128 + the signal's number if the launcher was stopped by a signal before that).
+
+    The launcher runs in a session of its own, so a Ctrl-C at the terminal reaches the
+    caller alone; whatever interrupts the wait (KeyboardInterrupt, an exception raised by a
+    signal handler, ``timeout``: :class:`subprocess.TimeoutExpired`), the launcher is
+    asked to stop its stack and waited for, and the exception goes on. A second Ctrl-C
+    meanwhile makes the launcher kill its services at once; a launcher that does not stop
+    is killed, and ``escher down`` then stops what it left."""
     path = write_stack(stack, folder)
+    environ = dict(os.environ if env is None else env)
     with open(log, "w") as out:
-        done = subprocess.run(escher_argv("up", str(path), "--exit-code-from", exit_code_from),
-                              env=dict(os.environ if env is None else env), cwd=path.parent,
-                              stdout=out, stderr=subprocess.STDOUT, timeout=timeout, check=False)
-    return done.returncode
+        launcher = subprocess.Popen(  # noqa: S603
+            escher_argv("up", str(path), "--exit-code-from", exit_code_from), env=environ,
+            cwd=path.parent, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            return launcher.wait(timeout=timeout)
+        except BaseException:
+            stop_launcher(launcher, Stack(path, environ))
+            raise
+
+
+def stop_launcher(launcher: subprocess.Popen[bytes], stack: Stack, wait: float = 120.0) -> None:
+    """Ask a foreground launcher (our child) to stop its stack (SIGTERM), and wait until it
+    has; a Ctrl-C while waiting is passed on (the launcher then kills its services at once).
+    If it is still there after ``wait`` s, kill it and let ``escher down`` stop the rest."""
+    launcher.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            launcher.wait(timeout=max(0.0, deadline - time.monotonic()))
+            return
+        except KeyboardInterrupt:
+            launcher.send_signal(signal.SIGINT)  # a second signal while stopping: forced
+        except subprocess.TimeoutExpired:
+            break
+    launcher.kill()
+    launcher.wait()
+    stack.down()

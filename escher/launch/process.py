@@ -11,8 +11,10 @@ exited (a daemon's double fork) is out of reach.
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
+import socket
 import subprocess
 import threading
 import time
@@ -101,3 +103,36 @@ def spawn_error(exc: OSError, argv: list[str]) -> str:
     reason = exc.strerror or str(exc)
     return f"cannot run {argv[0]!r}: {reason}" + (
         "" if os.path.isabs(argv[0]) else " (looked up on PATH)")
+
+
+def busy_listen_endpoint(argv: list[str]) -> str | None:
+    """The first TCP/TLS endpoint an ``escher router --listen EP`` command would listen on
+    that something else already listens on (None: all free, or not a router). A router
+    that cannot listen exits at once and would be restarted over and over, while the
+    launcher, whose session reaches the other router on that port, could take that
+    router's token for its own."""
+    from escher.spec import process_identity
+
+    if process_identity(argv) != "router":
+        return None
+    endpoints = [argv[i + 1] for i, word in enumerate(argv[:-1]) if word == "--listen"]
+    endpoints += [word.split("=", 1)[1] for word in argv if word.startswith("--listen=")]
+    for endpoint in endpoints:
+        proto, _, address = endpoint.partition("/")
+        host, _, port = address.split("#", 1)[0].rpartition(":")
+        if proto not in ("tcp", "tls") or not port.isdigit():
+            continue
+        try:
+            family, kind, _, _, where = socket.getaddrinfo(host.strip("[]"), int(port),
+                                                            type=socket.SOCK_STREAM)[0]
+        except (OSError, UnicodeError):
+            continue  # a name that does not resolve here: the router will say so
+        with socket.socket(family, kind) as probe:
+            # (SO_REUSEADDR: a port a stopped stack left in TIME_WAIT is free to listen on)
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                probe.bind(where)
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    return endpoint
+    return None

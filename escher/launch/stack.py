@@ -230,7 +230,8 @@ class Stack(_Strict):
         return self.host is None or self.services[name].x.host == self.host
 
     def state_dir(self, environ: Mapping[str, str] | None = None) -> Path:
-        """``$ESCHER_STATE_DIR`` or ``x-escher.state_dir`` or ``./.escher``, then the project."""
+        """``$ESCHER_STATE_DIR`` or ``x-escher.state_dir`` (relative to the file) or the
+        user's state folder (:func:`user_state_root`), then the project."""
         return state_dir_for(self.name, environ, self.x.state_dir, self.project_dir)
 
     def service_env(self, service: Service, base: Mapping[str, str]) -> dict[str, str]:
@@ -256,15 +257,25 @@ class Stack(_Strict):
 
 def state_dir_for(project: str, environ: Mapping[str, str] | None = None,
                   configured: str | None = None, base: Path | None = None) -> Path:
-    """Where a project's state file and logs live (see :meth:`Stack.state_dir`)."""
+    """Where a project's state file and logs live (see :meth:`Stack.state_dir`): never
+    the working directory, so that a stack is the same project wherever it is started
+    from, as compose finds its project by name."""
     environ = os.environ if environ is None else environ
     root = environ.get("ESCHER_STATE_DIR") or configured
     if root:
         path = Path(root).expanduser()
         root_path = path if path.is_absolute() else (base or Path.cwd()) / path
     else:
-        root_path = Path.cwd() / ".escher"
+        root_path = user_state_root(environ)
     return (root_path / project).resolve()
+
+
+def user_state_root(environ: Mapping[str, str] | None = None) -> Path:
+    """The launcher's default state folder: ``$XDG_STATE_HOME/escher``, else
+    ``~/.local/state/escher`` (one per user, like compose's one daemon)."""
+    environ = os.environ if environ is None else environ
+    base = environ.get("XDG_STATE_HOME") or str(Path(environ.get("HOME") or Path.home()) / ".local" / "state")
+    return Path(base).expanduser() / "escher"
 
 
 def normalize_project_name(name: str) -> str:

@@ -7,6 +7,7 @@ temporary file, then ``os.replace``) on every change, so ``escher ps`` and
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import select
@@ -62,6 +63,18 @@ class StatePaths:
         if not SERVICE_NAME.fullmatch(service):  # load_stack refuses such names first
             raise StackError(f"service name {service[:60]!r} cannot name a log file")
         return self.log_dir / f"{service}.log"
+
+    def lock(self) -> int | None:
+        """Take the project's lock (held by its launcher while it lives, released by the
+        kernel when it exits): the file descriptor, or None if another launcher holds it."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.root / "launcher.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return None
+        return fd
 
     def read(self) -> StackState | None:
         """The last state written, or None if no launcher ever ran here."""

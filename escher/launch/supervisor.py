@@ -27,7 +27,7 @@ from escher.launch.health import (
     ProgressProbe,
 )
 from escher.launch.output import LogMux
-from escher.launch.process import Child, Exited, spawn_error
+from escher.launch.process import Child, Exited, busy_listen_endpoint, spawn_error
 from escher.launch.stack import Service, Stack
 from escher.launch.state import ServiceRecord, StackState, StatePaths, signal_group
 from escher.zconf import ZenohSettings
@@ -253,6 +253,15 @@ class Supervisor:
 
     def _spawn(self, unit: _Unit) -> None:
         svc, rec = unit.service, unit.record
+        busy = busy_listen_endpoint(svc.command)
+        if busy is not None:
+            rec.state, rec.exit_code = "failed", 1
+            rec.message = f"{busy} is already in use (another stack's router?)"
+            self._save()
+            self._fail(f"service {svc.name!r} cannot listen on {busy}: the address is already in "
+                       "use (another stack's router? `escher ps -p PROJECT`; or give this "
+                       "stack its own port, ESCHER_PORT)")
+            return
         env = self.stack.service_env(svc, os.environ)
         cwd = self.stack.cwd(svc)
         unit.generation += 1
@@ -472,7 +481,13 @@ class Supervisor:
                 unit.child.join_output(2.0)
         if self.liveliness is not None:
             self.liveliness.close()
-        if self.opts.exit_code_from:
+        if self.opts.exit_code_from and self.stop_reason is not None:
+            # Stopped from outside before the service ended by itself: its exit code (0 on
+            # SIGTERM, for most) would pass a run cut short for a finished one.
+            self.result = 128 + self.stop_reason
+            self.mux.event(f"stopped by {signal.Signals(self.stop_reason).name} before "
+                           f"{self.opts.exit_code_from} exited: exit code {self.result}")
+        elif self.opts.exit_code_from:
             rec = self.units[self.opts.exit_code_from].record
             self.result = rec.exit_code if rec.exit_code is not None else 1
         self._notify_parent("error: the launcher stopped before the stack was ready")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import time
 from datetime import datetime
@@ -73,10 +74,14 @@ def _commit() -> str | None:
     return head + ("+" if dirty else "") if head else None
 
 
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from .memory_report import run_memory_experiments
     from .plan import plan
-    from .stack import execute
+    from .stack import RunInterrupted, execute
 
     if args.seeds < 1:
         raise EscherError(f"--seeds must be at least 1, got {args.seeds}")
@@ -100,14 +105,29 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if memory:
         todo += [(seed, None) for seed in seeds]  # the memory experiments (§4), per seed
     started = time.monotonic()
-    for i, (seed, run) in enumerate(todo):
-        _progress(i, len(todo), f"seed {seed} {run.name if run else 'memory (3 runs)'}", started)
-        if run is None:
-            run_memory_experiments(out, seed, args.quick, port)
-            continue
-        resume = out / f"seed{seed}" / "checkpoints" / run.resume_from if run.resume_from else None
-        execute(run, _run_dir(out, seed, run), port, f"s{seed}-{run.name.replace('_', '-')}",
-                out / f"seed{seed}" / "checkpoints" / run.name, resume=resume)
+    i, what = 0, "the first run"
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as Ctrl-C does
+    try:
+        for i, (seed, run) in enumerate(todo):
+            what = f"seed {seed} {run.name if run else 'memory (3 runs)'}"
+            _progress(i, len(todo), what, started)
+            if run is None:
+                run_memory_experiments(out, seed, args.quick, port)
+                continue
+            resume = out / f"seed{seed}" / "checkpoints" / run.resume_from if run.resume_from else None
+            execute(run, _run_dir(out, seed, run), port, f"s{seed}-{run.name.replace('_', '-')}",
+                    out / f"seed{seed}" / "checkpoints" / run.name, resume=resume)
+    except (KeyboardInterrupt, RunInterrupted) as exc:
+        # Every run's stack is stopped by then (the harness waits for its launcher), and
+        # nothing is scored: a report from runs cut short would look like a result.
+        why = str(exc) if isinstance(exc, RunInterrupted) else \
+            f"interrupted{f' by {exc}' if str(exc) else ''}"
+        sys.stderr.write(("\n" if sys.stderr.isatty() else "") +
+                         f"escher reproduce: {why} (during {what}); its processes are stopped; no "
+                         f"report written ({i} of {len(todo)} complete in {out})\n")
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     _progress(len(todo), len(todo), "scoring", started)
     if sys.stderr.isatty():
         sys.stderr.write("\n")

@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 import os
 import shutil
+import signal
+import subprocess
 from pathlib import Path
 
 from escher.errors import EscherError
@@ -25,6 +27,7 @@ from escher.spec import REGISTRY
 
 from .plan import Run, joint_seed
 
+LAUNCHER = "launcher"  # a run's launcher state folder, beside its stack file
 RECORDED = ("clock", "plant/joints", "plant/truth", "vision/**", "joint/**", "memory/**")
 
 
@@ -100,7 +103,10 @@ def compose(run: Run, run_dir: Path, port: int, head: str, checkpoints: Path, fp
                         for name in ("router", "recorder", "vision", *controllers)},
         ),
     }
-    return {"name": f"escher-{head}", "x-escher": {"connect": [endpoint]}, "services": services}
+    # The launcher's state and the services' logs stay in the run's folder (LAUNCHER), so
+    # `escher ps|logs|down <run>/stack.yaml` finds them from anywhere.
+    return {"name": f"escher-{head}", "x-escher": {"connect": [endpoint], "state_dir": LAUNCHER},
+            "services": services}
 
 
 def prepare(checkpoints: Path, resume: Path | None, names: tuple[str, ...] = ("fel-*.npz",)) -> None:
@@ -114,12 +120,19 @@ def prepare(checkpoints: Path, resume: Path | None, names: tuple[str, ...] = ("f
                 shutil.copy2(saved, checkpoints / saved.name)
 
 
+class RunInterrupted(EscherError):
+    """A run was stopped before its end (by a signal, to its launcher or to us): it is not
+    done, and nothing may be scored from it."""
+
+
 def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: float = 1800.0,
            files: dict[str, str] | None = None) -> Path:
     """Write the run's files (the scenario, and ``files``: name to text) and run its stack to
     completion; returns the recording.
 
-    Raises EscherError (with the end of the stack's log) if the stack fails."""
+    Raises EscherError (with the end of the stack's log) if the stack fails, RunInterrupted
+    if its launcher was stopped by a signal; a KeyboardInterrupt goes on once the stack is
+    stopped (:func:`escher.launch.harness.run`)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "scenario.json").write_text(scenario_json)
     for file_name, text in (files or {}).items():
@@ -129,10 +142,18 @@ def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: f
     # A launcher state left in the folder is stale (runs are one after the other, each to
     # its end): in a copied report folder its pid may be another process's by now, and the
     # launcher would refuse to start the stack as "already up".
-    shutil.rmtree(run_dir / "launcher", ignore_errors=True)
-    env = {**os.environ, "ESCHER_STATE_DIR": str(run_dir / "launcher")}
-    code = harness.run(stack, run_dir, exit_code_from="plant", log=run_dir / "stack.log", env=env,
-                       timeout=timeout)
+    shutil.rmtree(run_dir / LAUNCHER, ignore_errors=True)
+    # The state folder is the stack file's (x-escher.state_dir), not the caller's.
+    env = {k: v for k, v in os.environ.items() if k != "ESCHER_STATE_DIR"}
+    try:
+        code = harness.run(stack, run_dir, exit_code_from="plant", log=run_dir / "stack.log",
+                           env=env, timeout=timeout)
+    except subprocess.TimeoutExpired as exc:
+        raise EscherError(f"run {name} did not end within {timeout:.0f} s; its stack is stopped "
+                          f"(see {run_dir / 'stack.log'})") from exc
+    if code > 128 and code - 128 in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        raise RunInterrupted(f"run {name} was stopped by {signal.Signals(code - 128).name} "
+                             "before its end; it is not counted")
     if code != 0 or not recording.is_file():
         tail = (run_dir / "stack.log").read_text(errors="replace").splitlines()[-15:]
         raise EscherError(f"run {name} failed (exit {code}); see {run_dir / 'stack.log'}:\n"

@@ -184,11 +184,15 @@ def test_a_run_starts_even_where_a_stale_launcher_state_names_a_live_pid(tmp_pat
     (stale / "launcher.pid").write_text(str(os.getpid()))  # a live pid
     seen = {}
 
-    def fake_run(cmd, env, **kw):
-        seen["state"] = sorted(p.name for p in Path(env["ESCHER_STATE_DIR"]).glob("**/*"))
+    def fake_run(stack, folder, *, env, **kw):
+        seen["state"] = sorted(p.name for p in (folder / stack_mod.LAUNCHER).glob("**/*"))
+        seen["env"] = env
         (run_dir / "run.mcap").write_bytes(b"x")
-        return subprocess.CompletedProcess(cmd, 0)
+        return 0
 
-    monkeypatch.setattr(stack_mod.subprocess, "run", fake_run)
+    monkeypatch.setattr(stack_mod.harness, "run", fake_run)
+    monkeypatch.setenv("ESCHER_STATE_DIR", str(tmp_path / "elsewhere"))
     stack_mod.launch("r", {"name": "escher-h", "services": {}}, "{}", run_dir)
     assert seen["state"] == [], "the stale state was removed before the stack started"
+    # The state folder is the stack file's (x-escher.state_dir), found from anywhere.
+    assert "ESCHER_STATE_DIR" not in seen["env"]

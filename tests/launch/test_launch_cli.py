@@ -30,7 +30,7 @@ def test_missing_file_and_unknown_exit_code_service(run: StackRun) -> None:
     file = run.write("services:\n  a: {command: 'true'}\n")
     done = run.escher("up", str(file), "--exit-code-from", "b")
     assert done.returncode == 2 and "--exit-code-from 'b'" in done.stderr
-    done = run.escher("ps", "-p", "never-ran")
+    done = run.escher("logs", "-p", "never-ran")
     assert done.returncode == 2 and "no stack has run" in done.stderr
 
 

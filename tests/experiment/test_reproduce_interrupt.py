@@ -1,0 +1,105 @@
+"""An interrupted ``escher reproduce`` stops everything it started, says so, exits non-zero
+and writes no report; a run whose stack was stopped before its end is not counted as done.
+
+The runs' stacks are stand-ins (``reproduce_stand_in.py``) started by the real launcher
+through the real ``reproduce`` loop, so these take seconds, not minutes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+from escher_support import poll_until
+
+pytestmark = pytest.mark.system
+
+STAND_IN = Path(__file__).with_name("reproduce_stand_in.py")
+
+
+def _ours(ident: str) -> list[int]:
+    """Live processes started for this test's stacks (their ESCHER_PROJECT names ``ident``)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            environ = (entry / "environ").read_bytes().split(b"\0")
+            state = (entry / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z" and any(v.startswith(f"ESCHER_PROJECT={ident}".encode()) for v in environ):
+            found.append(int(entry.name))
+    return found
+
+
+def _start(tmp_path: Path, runs: int, ignore_sigint: bool = False):
+    ident = f"t{uuid.uuid4().hex[:10]}"
+    log = tmp_path / "stand-in.log"
+    env = {**os.environ, "STAND_IN_LOG": str(log), "STAND_IN_ID": ident}
+    env.pop("ESCHER_STATE_DIR", None)
+
+    def ignore() -> None:  # as a job started with `&` from a script
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    proc = subprocess.Popen([sys.executable, str(STAND_IN), str(tmp_path / "out"), str(runs)],
+                            env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True,  # its own group: a terminal's
+                            preexec_fn=ignore if ignore_sigint else None)
+    lines = lambda: log.read_text().splitlines() if log.exists() else []  # noqa: E731
+    return proc, ident, lines
+
+
+def _stop(proc: subprocess.Popen, ident: str) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    for pid in _ours(ident):
+        os.kill(pid, signal.SIGKILL)
+
+
+def test_ctrl_c_during_reproduce_stops_every_process_says_so_and_writes_no_report(tmp_path):
+    proc, ident, lines = _start(tmp_path, runs=2)
+    try:
+        first = poll_until(lambda: any(x.startswith("plant ") for x in lines()) and lines(), 120,
+                           "the first run's plant to start")
+        run = first[0].split()[1]
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the terminal signals the foreground group
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130, err
+        assert _ours(ident) == [], f"processes left behind: {lines()}"
+        assert f"slow {run} stopped" in lines() and f"plant {run} stopped" in lines(), lines()
+        said = [x for x in err.splitlines() if x.startswith("escher reproduce:")]
+        assert said and "interrupted" in said[0] and "no report" in said[0], err
+        assert "Traceback" not in err, err
+        assert not (tmp_path / "out" / "report.md").exists()
+        assert not any(x.startswith("plant ") and run not in x for x in lines()), "a second run started"
+    finally:
+        _stop(proc, ident)
+
+
+def test_a_run_whose_launcher_is_stopped_is_not_counted_when_reproduce_ignores_sigint(tmp_path):
+    """As when `escher reproduce &` from a script (SIGINT ignored) shared its group with the
+    launcher and a Ctrl-C reached the launcher alone: the run ends early, with its
+    recording; it must not pass for a finished run."""
+    proc, ident, lines = _start(tmp_path, runs=1, ignore_sigint=True)
+    try:
+        first = poll_until(lambda: any(x.startswith("plant ") for x in lines()) and lines(), 120,
+                           "the run's plant to start")
+        run = first[0].split()[1]
+        states = lambda: list((tmp_path / "out").glob("seed0/*/launcher/*/state.json"))  # noqa: E731
+        state = json.loads(poll_until(states, 60, "the run's launcher state")[0].read_text())
+        os.kill(state["launcher_pid"], signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode != 0, (out, err)
+        assert not (tmp_path / "out" / "report.md").exists(), "a report was written from a run cut short"
+        said = [x for x in err.splitlines() if x.startswith("escher reproduce:")]
+        assert said and run in said[0] and "not counted" in said[0], err
+        assert "Traceback" not in err, err
+        assert _ours(ident) == []
+    finally:
+        _stop(proc, ident)
