@@ -9,6 +9,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from escher.argtypes import output_file
+from escher.errors import EscherError
+
 from . import report, suite
 
 REPO = Path(__file__).resolve().parent.parent
@@ -43,6 +46,10 @@ def _stop_on_sigterm() -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     default_out = args.out.resolve() == (REPO / "benchmarks" / "results.json").resolve()
     doc_path = args.doc or ((REPO / "docs" / "BENCHMARKS.md") if default_out else args.out.with_suffix(".md"))
+    # Before the measurements (minutes of them): a path they could not be written to.
+    output_file(doc_path, "report")
+    if not args.report_only:
+        output_file(args.out, "results file")
     if args.report_only:
         if not args.out.is_file():
             print(f"escher bench: {args.out} does not exist; run the benchmarks first", file=sys.stderr)
@@ -84,4 +91,8 @@ def register(subparsers: Any) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="escher bench", description=(__doc__ or "").strip())
     add_arguments(parser)
-    return cmd_bench(parser.parse_args(argv))
+    try:
+        return cmd_bench(parser.parse_args(argv))
+    except EscherError as exc:
+        print(f"escher bench: {exc}", file=sys.stderr)
+        return 2

@@ -10,12 +10,13 @@ import argparse
 import math
 import os
 import re
+import socket
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
-from escher.argtypes import positive_seconds
+from escher.argtypes import output_folder, positive_seconds
 from escher.errors import EscherError
 
 if TYPE_CHECKING:
@@ -36,11 +37,47 @@ def _add_bus_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
 
 
+# The tools (topics, echo, hz, config, health, snapshot --live) answer at once when there
+# is no router, instead of waiting for one as a service does.
+TOOL_CONNECT_MS = 1500
+NO_ROUTER = ("start a head with `escher up deploy/head.yaml -d`, or point --connect "
+             "(ESCHER_CONNECT) at yours")
+
+
+def _refused(endpoint: str) -> bool:
+    """True if nothing listens on a ``tcp/HOST:PORT`` endpoint (other protocols: unknown,
+    False). A plain TCP connect, closed at once, costs a router nothing."""
+    proto, _, address = endpoint.partition("/")
+    host, _, port = address.split("#", 1)[0].rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return False
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=1.0).close()
+    except (ConnectionRefusedError, socket.timeout):
+        return True
+    except OSError:
+        return False  # a name that does not resolve, no route...: Zenoh says which
+    return False
+
+
 def _open_bus(args: argparse.Namespace) -> ZenohBus:
+    """A tool's session: one line naming the endpoint and the fix, within about 2 s, when
+    no router answers (a service's session waits 15 s for one that is starting)."""
     from escher.bus import ZenohBus
+    from escher.errors import ConfigError
     from escher.zconf import ZenohSettings
 
-    return ZenohBus.open(ZenohSettings.from_env(connect=args.connect, config_file=args.zenoh_config))
+    settings = ZenohSettings.from_env(connect=args.connect, config_file=args.zenoh_config,
+                                      connect_timeout_ms=TOOL_CONNECT_MS)
+    endpoints = settings.connect_endpoints if settings.mode == "client" else []
+    if endpoints and all(_refused(e) for e in endpoints):
+        raise EscherError(f"no router at {', '.join(endpoints)}: {NO_ROUTER}")
+    try:
+        return ZenohBus.open(settings)
+    except ConfigError as exc:
+        if "Unable to connect" in str(exc):
+            raise EscherError(f"no router answers at {', '.join(endpoints)}: {NO_ROUTER}") from None
+        raise
 
 
 # ----------------------------------------------------------------------------- commands
@@ -68,7 +105,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_schemas_export(args: argparse.Namespace) -> int:
     from escher.schemas.export import export
 
-    written = export(Path(args.dir))
+    written = export(output_folder(Path(args.dir), "schema folder"))
     print(f"wrote {len(written)} JSON Schemas to {args.dir}")
     return 0
 
@@ -121,8 +158,8 @@ def cmd_health(args: argparse.Namespace) -> int:
 
 def cmd_snapshot(args: argparse.Namespace) -> int:
     from escher.services.plant import snapshot
-    from escher.services.plant.service import scenario_from_args
 
+    output_folder(Path(args.out), "snapshot folder")
     if args.live:
         bus = _open_bus(args)
         try:
@@ -132,6 +169,8 @@ def cmd_snapshot(args: argparse.Namespace) -> int:
         finally:
             bus.close()
     else:
+        from escher.services.plant.service import scenario_from_args
+
         images = snapshot.offline(scenario_from_args(args), args.at)
     for path in snapshot.write(images, Path(args.out)):
         print(path)
@@ -183,6 +222,8 @@ def cmd_config(args: argparse.Namespace) -> int:
 def cmd_certs(args: argparse.Namespace) -> int:
     from escher import security
 
+    if Path(args.dir).exists() and not Path(args.dir).is_dir():
+        raise EscherError(f"{args.dir} is a file: give a new folder, outside any git work tree")
     split = security.placement(Path(args.split)) if args.split else None
     material = security.make(Path(args.dir), hosts=list(args.host or []), listen=args.listen,
                              split=split)
@@ -205,8 +246,15 @@ def cmd_certs(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------- parser
 
 
+class _Parser(argparse.ArgumentParser):
+    """A bad argument is one line on stderr (with where to read the usage), exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (`{self.prog} --help` shows the usage)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog=PROG,
         description="escher: the ESCHeR foveated robot head, as distributed Zenoh services.",
     )
@@ -351,7 +399,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{PROG} {args.command}: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        print(f"{PROG} {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        return _reader_gone()
+    except OSError as exc:  # a path that cannot be read or written, found late: one line
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"{PROG} {args.command}: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
+
+
+def _reader_gone() -> int:
+    """The reader of our output has gone (``escher topics | head``): stop quietly, as
+    ``cat`` does, with the shell's code for SIGPIPE; what is still buffered goes nowhere."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
+    return 128 + 13  # SIGPIPE
 
 
 def entry() -> None:
@@ -367,7 +434,9 @@ def entry() -> None:
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
-        except (OSError, ValueError):  # a closed or broken pipe: nothing more to say
+        except BrokenPipeError:  # the reader left before the last buffered lines
+            code = code or _reader_gone()
+        except (OSError, ValueError):  # a closed stream: nothing more to say
             pass
     os._exit(code)
 

@@ -21,12 +21,18 @@ def _collect(bus: Bus, keyexpr: str, window: float, on: Callable[[str, bytes, fl
     done = threading.Event()
     seen = [0]
     lock = threading.Lock()
+    failed: list[OSError] = []  # the reader of our output has gone (`escher echo K | head`)
 
     def on_sample(key: str, payload: bytes) -> None:
         with lock:
             if done.is_set():
                 return
-            on(key, payload, time.monotonic())
+            try:
+                on(key, payload, time.monotonic())
+            except BrokenPipeError as exc:  # on the transport's thread: hand it to the caller
+                failed.append(exc)
+                done.set()
+                return
             seen[0] += 1
             if count is not None and seen[0] >= count:
                 done.set()
@@ -38,6 +44,8 @@ def _collect(bus: Bus, keyexpr: str, window: float, on: Callable[[str, bytes, fl
         with lock:
             done.set()
         handle.undeclare()
+    if failed:
+        raise failed[0]
 
 
 def topics(bus: Bus, keyexpr: str, window: float, out: TextIO = sys.stdout) -> dict[str, dict[str, Any]]:

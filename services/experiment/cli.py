@@ -18,6 +18,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from escher.argtypes import output_folder
 from escher.errors import EscherError
 from escher.launch.harness import free_port
 
@@ -79,14 +80,14 @@ def _interrupt(signum: int, _frame: object) -> None:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
+    if args.seeds < 1:
+        raise EscherError(f"--seeds must be at least 1, got {args.seeds}")
+    out = output_folder(Path(args.out or Path("reports") / datetime.now().strftime("reproduce_%Y%m%d_%H%M%S")),
+                        "report folder")
     from .memory_report import run_memory_experiments
     from .plan import plan
     from .stack import RunInterrupted, execute
 
-    if args.seeds < 1:
-        raise EscherError(f"--seeds must be at least 1, got {args.seeds}")
-    out = Path(args.out or Path("reports") / datetime.now().strftime("reproduce_%Y%m%d_%H%M%S"))
-    out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     plans = {seed: plan(seed, args.quick) for seed in seeds}
     if args.only:

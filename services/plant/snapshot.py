@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -16,11 +17,13 @@ import numpy as np
 from escher.schemas import codec
 from escher.schemas.messages import EYES, Frame
 
-from .driver import SimDriver
-from .stimuli import Scenario
+if TYPE_CHECKING:
+    from .stimuli import Scenario
 
 
 def offline(scenario: Scenario, at: float) -> dict[str, np.ndarray]:
+    from .driver import SimDriver  # (the simulator, which prints a line as it loads: not for --live)
+
     driver = SimDriver(scenario)
     try:
         driver.advance_to(at)

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from escher.argtypes import positive_float
+from escher.argtypes import output_file, positive_float
 from escher.errors import EscherError
 
 
@@ -45,6 +45,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         keys.check_name(args.name, "service name")
     except ValueError as exc:
         raise EscherError(str(exc)) from exc
+    service.check_arguments(args)  # an output it could not write, before the bus
     bus = ZenohBus.open(settings_from_args(args))
     node = Node(args.name, args.head, bus)
     install_signal_handlers(node)
@@ -100,7 +101,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.output in (None, "-"):
         n = export_csv(path, args.key, sys.stdout)
     else:
-        out_path = Path(args.output)
+        out_path = output_file(Path(args.output), "CSV file")
         with out_path.open("w", newline="") as out:
             n = export_csv(path, args.key, out)
         print(f"wrote {n} rows to {out_path}", file=sys.stderr)

@@ -104,6 +104,17 @@ def settings_from_args(args: argparse.Namespace) -> RecorderSettings:
     )
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """Refuse, before the bus opens, an output the recorder could not write (a folder, a
+    file where its folder should be, a folder it may not write in): one line, exit 2."""
+    from escher.argtypes import output_file
+
+    try:
+        output_file(settings_from_args(args).output, "recording")
+    except EscherError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def run(node: Node, args: argparse.Namespace) -> int:
     recorder = Recorder(settings_from_args(args))
     last_warning = [0.0]
