@@ -23,5 +23,7 @@ def packages_under(package: str, folder: str) -> list[str]:
 setup(
     package_dir=FOLDERS,
     packages=[p for pkg, folder in FOLDERS.items() for p in packages_under(pkg, folder)],
-    package_data={"escher": ["py.typed"]},
+    # (data files the code reads at run time: a non-editable install, as in the image, has
+    # only what is listed here)
+    package_data={"escher": ["py.typed"], "escher.services.experiment": ["*.yaml"]},
 )

@@ -18,6 +18,7 @@ COPY pyproject.toml setup.py README.md ./
 COPY escher ./escher
 COPY services ./services
 COPY schemas ./schemas
+COPY benchmarks ./benchmarks
 RUN apt-get update \
  && apt-get install -y --no-install-recommends build-essential \
  && pip install . \

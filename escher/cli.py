@@ -365,6 +365,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _run_help(asked: bool) -> int:
+    """The registered services (:data:`escher.spec.REGISTRY`), one a line: the help of
+    ``escher run``, or (no service named) the error."""
+    from escher.spec import REGISTRY
+
+    specs = [spec for spec in REGISTRY if spec.module]
+    if not asked:
+        print(f"{PROG} run: error: expected a SERVICE, one of {', '.join(s.name for s in specs)} "
+              f"(`{PROG} run --help` says what each is)", file=sys.stderr)
+        return 2
+    width = max(len(spec.name) for spec in specs)
+    print(f"usage: {PROG} run SERVICE [flags]\n\nRun one service in the foreground; "
+          f"`{PROG} run SERVICE --help` shows its flags.\n\nservices:")
+    for spec in specs:
+        print(f"  {spec.name:<{width}}  {spec.summary}")
+    return 0
+
+
 def _guarded(command: str, call: Callable[[], int | None]) -> int:
     try:
         return int(call() or 0)
@@ -383,6 +401,8 @@ def main(argv: list[str] | None = None) -> int:
         from escher import service
 
         return _guarded("run", lambda: service.main(argv[1], argv[2:]))
+    if argv[:1] == ["run"]:  # `escher run --help`, or no service named: which there are
+        return _run_help(asked=argv[1:2] in (["-h"], ["--help"]))
     if argv and argv[0] == "up":  # options and service names in any order, as in compose
         from escher.launch.cli import run_up
 

@@ -106,3 +106,10 @@ def test_inspection_tools_on_the_default_stack(live_head):
     assert bad.returncode == 1 and "unknown mode" in json.loads(bad.stdout)["error"]
     health = escher("health", f"escher/{head}/alive/vision", env=env)
     assert health.returncode == 0
+
+    # One name per process: whatever `ps` shows, `config` and `logs` take.
+    for name in sorted(set(states) - {"router"}):
+        reply = escher("config", name, "--head", head, env=env)
+        assert reply.returncode == 0 and json.loads(reply.stdout)["service"] == name, (name, reply.stderr)
+        logs = escher("logs", stack, name, "--tail", "1", env=env)
+        assert logs.returncode == 0 and logs.stdout.startswith(f"{name} | "), (name, logs.stdout, logs.stderr)
