@@ -176,7 +176,6 @@ def test_only_memory_reruns_the_memory_runs_alone_and_plans_them(tmp_path, monke
 def test_a_run_starts_even_where_a_stale_launcher_state_names_a_live_pid(tmp_path, monkeypatch):
     """A copied report folder keeps each run's launcher state; its pid may belong to a live
     process by now. Rerunning into it must not find the stack "already up"."""
-    from escher.launch import harness
     from escher.services.experiment import stack as stack_mod
 
     run_dir = tmp_path / "run"
@@ -185,11 +184,15 @@ def test_a_run_starts_even_where_a_stale_launcher_state_names_a_live_pid(tmp_pat
     (stale / "launcher.pid").write_text(str(os.getpid()))  # a live pid
     seen = {}
 
-    def fake_run(cmd, env, **kw):
-        seen["state"] = sorted(p.name for p in Path(env["ESCHER_STATE_DIR"]).glob("**/*"))
+    def fake_run(stack, folder, *, env, **kw):
+        seen["state"] = sorted(p.name for p in (folder / stack_mod.LAUNCHER).glob("**/*"))
+        seen["env"] = env
         (run_dir / "run.mcap").write_bytes(b"x")
-        return subprocess.CompletedProcess(cmd, 0)
+        return 0
 
-    monkeypatch.setattr(harness.subprocess, "run", fake_run)
+    monkeypatch.setattr(stack_mod.harness, "run", fake_run)
+    monkeypatch.setenv("ESCHER_STATE_DIR", str(tmp_path / "elsewhere"))
     stack_mod.launch("r", {"name": "escher-h", "services": {}}, "{}", run_dir)
     assert seen["state"] == [], "the stale state was removed before the stack started"
+    # The state folder is the stack file's (x-escher.state_dir), found from anywhere.
+    assert "ESCHER_STATE_DIR" not in seen["env"]
