@@ -30,7 +30,10 @@ whose target left the field (or that turned to a limit) find it again.
 Two inverse models (``learner``): ``paper``, the paper's three-layer arctan network
 above, and ``radial`` (:mod:`.radial`), a population code of the image error whose
 output is zero at zero error, credited only once the joint has reached the command
-being judged (no efference copy in its input). Both learn from the reflex alone.
+being judged (no efference copy in its input). Both learn from the reflex alone. With
+the radial learner, pan (the redundant joint) follows the target's own image motion with
+the velocity reflex (``flow_reflex``: its share of the gaze) and its learned gain never
+outdoes its reflex (``learned_gain_max``): the eyes are the fast loop.
 
 Modes: ``held`` (frozen), ``linear`` (reflex only: the paper's reference eye),
 ``adaptive`` (reflex + network, learning), ``fixed`` (reflex + network, no learning),
@@ -123,7 +126,15 @@ class FelParams(BaseModel):
         description="radial: share of the joint's own period-2 motion (its encoder's second difference) "
                     "taken out of each command; default 0.25 for pan, whose vibration against the eyes "
                     "no image error shows, 0 for the others")
-    predict_window: int = Field(4, ge=2, le=30, description="radial: frame-to-frame motions the estimate fits")
+    flow_reflex: bool | None = Field(
+        None, description="radial: follow the target's own image motion (its self-motion-corrected flow) with "
+                          "the velocity reflex velocity_gain, innate and not learned; default on for pan, whose "
+                          "share of the gaze it is (the eyes' lead already counts pan's motion), off for the others")
+    learned_gain_max: float | None = Field(
+        None, ge=0, description="radial: the learned gain never goes above this many reflex gains; default 0 "
+                                "for pan (its error loop is never faster than its reflex: the eyes are the fast "
+                                "loop), none for the others")
+    predict_window: int = Field(5, ge=2, le=30, description="radial: frame-to-frame motions the estimate fits")
     completion_tol_deg: float = Field(
         0.25, gt=0, le=10, description="radial: credit a command only once the joint is this close to it")
     seed: int = 0
@@ -138,8 +149,13 @@ class FelParams(BaseModel):
         # Resolved here, so a dump (a checkpoint's settings) holds the values in force.
         if self.radial_predict is None:
             object.__setattr__(self, "radial_predict", self.joint != "pan")
+        radial_pan = self.joint == "pan" and self.learner == "radial"
         if self.null_damping is None:
-            object.__setattr__(self, "null_damping", 0.25 if self.joint == "pan" and self.learner == "radial" else 0.0)
+            object.__setattr__(self, "null_damping", 0.25 if radial_pan else 0.0)
+        if self.flow_reflex is None:
+            object.__setattr__(self, "flow_reflex", radial_pan)
+        if self.learned_gain_max is None and radial_pan:
+            object.__setattr__(self, "learned_gain_max", 0.0)
         return self
 
     @model_validator(mode="after")
@@ -147,6 +163,9 @@ class FelParams(BaseModel):
         if self.learner == "radial" and self.control != "position":
             raise ValueError("the radial learner drives position commands only; use learner 'paper' "
                              "for velocity control")
+        if self.learner != "radial" and (self.flow_reflex or self.learned_gain_max is not None):
+            raise ValueError("flow_reflex and learned_gain_max belong to the radial learner; the paper's "
+                             "network has neither")
         return self
 
     @model_validator(mode="after")
@@ -219,8 +238,18 @@ class TargetMotion:
             return 0.0
         y = np.asarray(self._where)
         x = np.arange(1 - y.size, 1, dtype=float)  # the newest frame at 0
-        coef = np.polyfit(x, y, 2 if y.size > 3 else 1)
+        degree = 2 if y.size > 3 else 1
+        basis = np.vander(x, degree + 1)
+        if y.size > degree + 2:
+            # Fitted beside the parabola, an alternation between even and odd frames is not
+            # taken for motion: the plain parabola through 5 positions reads an alternation
+            # of amplitude a as 1.7 a per frame of motion, and a lead of 2 frames of it fed
+            # pan's vibration back to the eyes at 3.4 times its size.
+            basis = np.column_stack([basis, (-1.0) ** x])
+        fit, *_ = np.linalg.lstsq(basis, y, rcond=None)
+        coef = fit[:degree + 1]
         spread = float(np.ptp(y))
+        # The alternation counts as unexplained: a window it dominates gives no lead.
         residual = float(np.sqrt(np.mean((np.polyval(coef, x) - y) ** 2)))
         if spread == 0.0 or residual > 0.1 * spread:
             return 0.0
@@ -246,9 +275,10 @@ class FelController:
         in_scale = np.array([240.0, 240.0, 2000.0, 2000.0, 1.0, 5.0, out_scale, out_scale])
         self.net: Network | RadialLearner
         if params.learner == "radial":
+            ceiling = np.inf if params.learned_gain_max is None else params.learned_gain_max * params.gain
             self.net = RadialLearner(params.sign, params.radial_rate, lead=float(params.delay_frames),
                                      lead_unit=params.gain, first_rate=params.radial_first_rate,
-                                     floor=params.gain)
+                                     floor=params.gain, ceiling=ceiling, learn_lead=not params.flow_reflex)
         else:
             self.net = Network(in_scale, out_scale, params.hidden, rng)
         self.out_scale = out_scale
@@ -258,6 +288,8 @@ class FelController:
         self._playback: _Playback | None = None
         self.motion = TargetMotion(params.predict_window, max(1.0, float(params.delay_frames)))
         self._q: deque[tuple[int, float]] = deque(maxlen=3)  # (frame, encoder), newest last
+        self._period = 1.0 / 30.0  # the frame period, as the frames' own times say (the flow reflex's)
+        self._last_t: tuple[int, float] | None = None
         self._schedule: list[tuple[int, str]] = []
         self._unseen = 0
         self.dominance = 0.0
@@ -347,6 +379,11 @@ class FelController:
         """Answer frame ``x.frame``; learn from it if adaptive and the target is seen."""
         if self._q and self._q[-1][0] >= x.frame:
             self._q.clear()  # the frames went back (a restart of the plant)
+        if self._last_t is not None and x.frame == self._last_t[0] + 1 and x.t > self._last_t[1]:
+            # Averaged: frame times come rounded (to the ms on the head, 34, 32, 34 ms ...), and
+            # a period alternating by 6 % made pan's flow reflex alternate with it.
+            self._period += 0.05 * (x.t - self._last_t[1] - self._period)
+        self._last_t = (x.frame, x.t)
         answer = self._step(x)
         self._q.append((x.frame, x.q))
         return answer
@@ -422,7 +459,17 @@ class FelController:
             axis = 0 if x.horizontal else 1
             s, r = x.error[axis], float(np.hypot(*x.error))
             motion = 0.0
-            if self.params.radial_predict:
+            if self.params.flow_reflex:
+                # The target's own image motion (vision removes the head's) through the velocity
+                # reflex, per frame: the lead, held at the loop delay, follows it at the reflex's
+                # crude gain. Innate, not learned: learned, it split the gaze between pan and the
+                # eyes anywhere (the error constrains only their sum). Each vergence's own
+                # estimate below already leaves out what pan does, so the eyes lead the rest.
+                # As an input it still takes its share of each credit, so a pursuit's lag is
+                # not all learned as gain.
+                p = self.params
+                motion = p.sign * p.velocity_gain * x.flow[axis] * self._period
+            elif self.params.radial_predict:
                 # Where the target is for this joint now: the encoder plus the displacement
                 # the reflex and the learned gain would command (no lens, no model).
                 still, _ = self.net.forward(s, r)

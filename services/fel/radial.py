@@ -29,6 +29,12 @@ how it learns from the reflex, not for knowing the lens:
   ignore an error, never to turn away from it. Two joints that see one error (pan and
   the eyes) otherwise drift apart in their gains, one negative, the other too large, their
   sum right, until they vibrate against each other.
+- A ``ceiling`` on the learned gain, for pan: at 0 the joint may weaken its reflex, never
+  outdo it (a joint without a lead otherwise learns a pursuit's lag as gain until the
+  gaze vibrates). And an innate lead (``learn_lead`` False): pan's lead follows the
+  target's flow at the loop delay, its coefficient never learned (learned, it split the
+  gaze between pan and the eyes anywhere), though as an input it still takes its share
+  of each credit.
 - ``eps_px`` softens the normalisation for tiny errors, where ``u_fb`` is mostly
   centroid noise.
 
@@ -57,11 +63,16 @@ class RadialLearner:
 
     def __init__(self, sign: float = -1.0, rate: float = 0.3, eps_px: float = 8.0,
                  centres: tuple[float, ...] = CENTRES, lead: float = 0.0, lead_unit: float = 1e-3,
-                 first_rate: float = 2.0, settle_visits: float = 20.0, floor: float = np.inf) -> None:
+                 first_rate: float = 2.0, settle_visits: float = 20.0, floor: float = np.inf,
+                 ceiling: float = np.inf, learn_lead: bool = True) -> None:
         self.sign = float(sign)
         # The learned gain never goes below -floor (rad per px): with floor the reflex's gain,
         # the joint may come to ignore an error but never to turn away from it.
         self.floor = float(floor)
+        # Nor above ceiling (rad per px): at 0 the joint may weaken its reflex, never outdo it.
+        self.ceiling = float(ceiling)
+        # An innate lead (learn_lead False) still takes its share of each credit; it keeps its value.
+        self.learn_lead = bool(learn_lead)
         self.rate = float(rate)
         self.first_rate = float(first_rate)
         self.settle_visits = float(settle_visits)
@@ -108,8 +119,9 @@ class RadialLearner:
         step = error * grad / scale
         phi = np.abs(grad[:n])
         total = phi.sum()
-        self.w = np.maximum(self.w + self.rates() * step[:n], -self.floor)
-        self.h = self.h + self.rate * step[n:] / self.lead_unit
+        self.w = np.clip(self.w + self.rates() * step[:n], -self.floor, self.ceiling)
+        if self.learn_lead:
+            self.h = self.h + self.rate * step[n:] / self.lead_unit
         if total > 0:
             self.visits = self.visits + phi / total
         self.updates += 1

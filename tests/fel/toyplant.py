@@ -149,22 +149,62 @@ def smooth(seed: int, amplitude_deg: float = 20.0) -> Callable[[float], float]:
 class PanEye:
     """Pan carrying one eye: the gaze is the sum of both joints' angles, so pan and the eye
     moving against each other change nothing in the image (the null space). Each joint is a
-    :class:`ToyEye` for its servo (delay, speed limit); only their sum is seen."""
+    :class:`ToyEye` for its servo (delay, speed limit); only their sum is seen.
+
+    Both controllers also get the target's own image velocity (vision's self-motion-corrected
+    flow: the target's motion since the last frame, through the lens where the gaze is now).
+    ``error_noise_px`` and ``flow_noise_px_s`` add seeded Gaussian noise to them (the head's
+    flow, against the truth, is off by about 40 px/s RMS on the pendulum)."""
 
     pan: ToyEye = field(default_factory=lambda: ToyEye(max_speed=math.radians(200.0), limit=math.radians(90.0)))
     eye: ToyEye = field(default_factory=ToyEye)
+    error_noise_px: float = 0.0
+    flow_noise_px_s: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        self._last_target: float | None = None
+
+    def _image(self, d: float) -> float:
+        return -math.copysign(float(self.eye.lens.radius(abs(d))), d)
 
     def pixel_error(self, target: float) -> float:
-        d = target - self.pan.q - self.eye.q
-        return -math.copysign(float(self.eye.lens.radius(abs(d))), d)
+        return self._image(target - self.pan.q - self.eye.q)
 
     def step(self, pan: FelController, eye: FelController, frame: int, target: float) -> float:
         """One frame: both controllers see the same image error and their own encoder, nothing
-        of each other; returns the error (px)."""
+        of each other; returns the error (px, without the noise)."""
+        gaze = self.pan.q + self.eye.q
         e = self.pixel_error(target)
+        flow = 0.0
+        if self._last_target is not None:
+            flow = (self._image(target - gaze) - self._image(self._last_target - gaze)) * self.pan.fps
+            flow += self.flow_noise_px_s * self._rng.standard_normal()
+        self._last_target = target
+        seen_e = e + self.error_noise_px * self._rng.standard_normal()
         for joint, ctl in ((self.pan, pan), (self.eye, eye)):
-            step = ctl.step(JointInput(frame=frame, t=joint.t, seen=True, error=(e, 0.0), q=joint.q, qdot=joint.qdot))
+            step = ctl.step(JointInput(frame=frame, t=joint.t, seen=True, error=(seen_e, 0.0), flow=(flow, 0.0),
+                                       q=joint.q, qdot=joint.qdot))
             joint.submit(step.kind, step.value)
         self.pan.advance()
         self.eye.advance()
         return e
+
+
+def pendulum(amplitude_deg: float = 9.6, hz: float = 0.64) -> Callable[[float], float]:
+    """The coordination run's stimulus as the head sees it: a pendulum swinging across the
+    view (the plan's 0.6 m, 25° pendulum 1.5 m ahead sweeps about ±9.6° at 0.64 Hz)."""
+    amp = math.radians(amplitude_deg)
+    return lambda t: amp * math.sin(2 * math.pi * hz * t)
+
+
+def run_pan_eye(pan: FelController, eye: FelController, target: Callable[[float], float], frames: int,
+                head: PanEye | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Close pan and the eye's loops for ``frames`` frames: (pan angles, eye angles, errors px)."""
+    head = head or PanEye()
+    pans, eyes, errors = np.zeros(frames), np.zeros(frames), np.zeros(frames)
+    for k in range(frames):
+        errors[k] = head.step(pan, eye, k, target(head.pan.t))
+        pans[k], eyes[k] = head.pan.q, head.eye.q
+    return pans, eyes, errors
