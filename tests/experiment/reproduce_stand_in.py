@@ -53,7 +53,7 @@ def main(argv: list[str]) -> int:
         plant = (f"touch run.mcap && exec {py} {Path(__file__).resolve()} slow {log} "
                  f"'plant {run.name}'")
         return {"name": f"{ident}-{run.name.replace('_', '-')}",
-                "x-escher": {"state_dir": stack_module.LAUNCHER} if hasattr(stack_module, "LAUNCHER") else {},
+                "x-escher": {"state_dir": stack_module.LAUNCHER},
                 "services": {"slow": {"command": slow},
                              "plant": {"command": ["/bin/sh", "-c", plant], "depends_on": ["slow"]}}}
 
