@@ -243,10 +243,12 @@ class Category(Message):
 
 
 class Prototype(Message):
-    """A motor sequence for one joint's controller to play, from frame ``frame`` on."""
+    """A motor sequence for one joint's controller to play, from frame ``frame`` on. It
+    yields to tracking (from its second frame) when the target reappears after being
+    unseen, or when the joint's image error exceeds ``yield_px``."""
 
     SCHEMA = "escher.Prototype"
-    VERSION = 1
+    VERSION = 2
 
     t: float = Time
     frame: int = FrameIndex
@@ -256,6 +258,8 @@ class Prototype(Message):
     values: list[Command] = Field(min_length=1, max_length=MAX_PLAYBACK_FRAMES)
     frames_per_sample: int = Field(1, ge=1, le=MAX_PLAYBACK_FRAMES)
     gate_learning: bool = Field(True, description="suspend learning while it plays")
+    yield_px: Annotated[float, Strict(), Field(gt=0.0, le=MAX_PIXELS)] | None = Field(
+        None, description="stop playing once the joint's image error exceeds this (px); none: never")
 
     @model_validator(mode="after")
     def _bounded_playback(self) -> "Prototype":

@@ -34,7 +34,10 @@ being judged (no efference copy in its input). Both learn from the reflex alone.
 
 Modes: ``held`` (frozen), ``linear`` (reflex only: the paper's reference eye),
 ``adaptive`` (reflex + network, learning), ``fixed`` (reflex + network, no learning),
-``playback`` (a memory prototype plays through the joint; learning is gated).
+``playback`` (a memory prototype plays through the joint; learning is gated). A
+prototype waits for its frame while the joint goes on as it was, and from its second
+frame yields to tracking when the target reappears after a blank or the joint's image
+error exceeds the prototype's ``yield_px``: the motion in view is not the one played.
 """
 
 from __future__ import annotations
@@ -231,6 +234,7 @@ class TargetMotion:
 class _Playback:
     prototype: Prototype
     resume: str
+    blank: bool = False  # the target was unseen on the frame before it began, or since
 
 
 class FelController:
@@ -256,6 +260,8 @@ class FelController:
         self._history: deque[tuple[int, tuple | None, float]] = deque(maxlen=32)
         self._sent: deque[float] = deque([0.0, 0.0], maxlen=2)  # efference copy, newest first
         self._playback: _Playback | None = None
+        self._next: Prototype | None = None  # a prototype waiting for its frame
+        self._seen_before = False  # the target was seen on the frame before
         self.motion = TargetMotion(params.predict_window, max(1.0, float(params.delay_frames)))
         self._q: deque[tuple[int, float]] = deque(maxlen=3)  # (frame, encoder), newest last
         self._schedule: list[tuple[int, str]] = []
@@ -276,7 +282,7 @@ class FelController:
     def set_mode(self, mode: str) -> None:
         self.mode = self._check_mode(mode)
         if mode != "playback":
-            self._playback = None
+            self._playback = self._next = None
 
     def schedule(self, changes: list[tuple[int, str]]) -> None:
         """Switch to ``mode`` when frame ``frame`` comes (deterministic in lockstep, unlike a
@@ -316,7 +322,8 @@ class FelController:
         return v, p.sign * (p.velocity_gain * v + p.velocity_position_gain * s)
 
     def play(self, prototype: Prototype) -> None:
-        """Play a memory prototype from its frame on, then resume the current mode."""
+        """Play a memory prototype from its frame on, then resume the current mode (until its
+        frame, what the joint does now goes on; a later prototype replaces one still waiting)."""
         if prototype.joint != self.params.joint:
             raise ValueError(f"prototype for {prototype.joint}, this controller drives {self.params.joint}")
         newest = self._history[-1][0] if self._history else None
@@ -324,19 +331,23 @@ class FelController:
             # Waiting that long would hold whatever plays now: a prototype starts soon or never.
             raise ValueError(f"prototype starts at frame {prototype.frame}, {prototype.frame - newest} "
                              f"frames after this controller's newest; at most {MAX_PLAYBACK_FRAMES}")
-        resume = self._playback.resume if self._playback else self.mode
-        self._playback = _Playback(prototype, resume)
-        self.mode = "playback"
+        self._next = prototype
 
     def _playback_step(self, x: JointInput) -> Step | None:
+        if self._next is not None and x.frame >= self._next.frame:
+            resume = self._playback.resume if self._playback else self.mode
+            self._playback = _Playback(self._next, resume, blank=not self._seen_before)
+            self._next, self.mode = None, "playback"
         pb = self._playback
         if pb is None:
             return None
         proto = pb.prototype
         index = (x.frame - proto.frame) // proto.frames_per_sample
-        if index < 0:
-            return None
-        if index >= len(proto.values):
+        pb.blank = pb.blank or not x.seen
+        signal = x.error[0 if x.horizontal else 1]
+        reappeared = x.seen and pb.blank
+        departed = x.seen and proto.yield_px is not None and abs(signal) > proto.yield_px
+        if index >= len(proto.values) or (x.frame > proto.frame and (reappeared or departed)):
             self._playback, self.mode = None, pb.resume
             return None
         value = proto.values[index]
@@ -349,13 +360,14 @@ class FelController:
             self._q.clear()  # the frames went back (a restart of the plant)
         answer = self._step(x)
         self._q.append((x.frame, x.q))
+        self._seen_before = x.seen
         return answer
 
     def _step(self, x: JointInput) -> Step:
         self.frames += 1
         while self._schedule and x.frame >= self._schedule[0][0]:
             self.set_mode(self._schedule.pop(0)[1])
-        if self.mode == "playback":
+        if self.mode == "playback" or self._next is not None:
             played = self._playback_step(x)
             if played is not None:
                 self._remember(x.frame, None, played.u_nn, x.q + played.u_nn)

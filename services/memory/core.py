@@ -8,7 +8,11 @@ class is known well enough (membership at least ``threshold``, not novel, reprod
 on), it also answers with one :class:`Prototype` per joint: the class's generic motor
 pattern, the average of its members' normalised motor trajectories scaled back by their
 mean amplitude and stretched to their mean duration, sent as joint *rates*
-(``kind="velocity"``), stamped to start ``lead`` frames after the gesture's last frame.
+(``kind="velocity"``), stamped to start ``lead`` frames after the gesture's last frame
+(``episode_lead`` after an episode's: a stretch with no blank, cut at ``window`` frames,
+whose successor is already in view). A prototype yields to tracking (the controller
+stops it) when the target reappears after a blank, or when the joint's image error
+exceeds ``yield_px``: the gesture in front of the head is not the one played.
 
 Rates, not angles: a rate sequence reproduces the gesture's motion from wherever the
 head is when it plays, so the imitation does not snap the head back to where the class's
@@ -34,7 +38,7 @@ from .pattern import Gesture, Pattern, PatternSpec, Segmenter, build_pattern, re
 from .som import SensorimotorMap, SomParams
 
 MODES: tuple[str, ...] = ("learn", "recall", "full")
-SETTABLE = ("threshold", "lead", "reproduce_after")
+SETTABLE = ("threshold", "lead", "reproduce_after", "yield_px")
 
 
 class MemoryParams(BaseModel):
@@ -48,7 +52,13 @@ class MemoryParams(BaseModel):
     stride: int = Field(1, ge=1, le=10, description="record every stride-th frame (the paper: 3 is enough)")
     min_blank: int = Field(4, ge=1, description="frames with nothing seen that end a gesture")
     min_frames: int = Field(10, ge=2, description="shorter gestures are ignored")
+    window: int = Field(120, ge=10, description="a stretch seen this long without a blank is cut into an episode")
     lead: int = Field(12, ge=1, description="frames between a gesture's last frame and its prototype's first")
+    episode_lead: int = Field(
+        3, ge=1, description="the same after an episode (a prototype needs 3 frames to reach the controllers "
+                             "before its first: the plant captures 2 frames ahead of their answers)")
+    yield_px: float = Field(20.0, gt=0, description="a prototype yields to tracking when its joint's image "
+                                                    "error exceeds this")
     threshold: float = Field(0.8, ge=0, le=1, description="membership that triggers a reproduction")
     reproduce_after: int = Field(0, ge=0, description="gestures to have learned before reproducing")
     fps: float = Field(30.0, gt=0)
@@ -67,6 +77,7 @@ class Motor:
     frames: int
     start: int = 0  # the gesture's first and last frame (for scoring against the stimulus)
     end: int = 0
+    cut: bool = False  # an episode of a stretch with no blank (see pattern.Segmenter)
 
 
 @dataclass
@@ -85,7 +96,7 @@ class MemoryCore:
         self.params = params or MemoryParams()
         self.mode = self._check_mode(mode)
         self.spec = self.params.spec()
-        self.segmenter = Segmenter(self.params.min_blank, self.params.min_frames)
+        self.segmenter = Segmenter(self.params.min_blank, self.params.min_frames, self.params.window)
         self.map = SensorimotorMap(self.spec.length, self.params.som)
         self.motor: list[Motor] = []  # parallel to self.map.patterns
         self.gestures = 0
@@ -112,6 +123,7 @@ class MemoryCore:
         p = self.params
         eta, sigma = self.map.rates()
         return {"threshold": p.threshold, "lead": p.lead, "reproduce_after": p.reproduce_after,
+                "yield_px": p.yield_px, "window": p.window,
                 "rows": p.som.rows, "cols": p.som.cols, "pattern_length": self.spec.length,
                 "stride": p.stride, "gestures": self.gestures, "updates": self.map.updates,
                 "remembered": len(self.motor), "classes": len(self.map.classes),
@@ -135,13 +147,14 @@ class MemoryCore:
             self.skipped += 1
         elif learn:
             self.map.learn(pattern.vector)
-            self._keep(pattern)
+            self._keep(pattern, gesture.cut)
         ident = self.map.identify(pattern.vector) if learn and not gesture.contaminated else known
         prototypes: list[Prototype] = []
         if (self.mode in ("recall", "full") and ident.class_id is not None and not known.novel
-                and ident.membership >= self.params.threshold and self.map.updates >= self.params.reproduce_after):
-            start = gesture.end + 1 + self.params.lead
-            prototypes = self.prototypes(ident.class_id, start, t)
+                and self.kin_membership(pattern.vector, ident.class_id, gesture.cut) >= self.params.threshold
+                and self.map.updates >= self.params.reproduce_after):
+            start = gesture.end + 1 + (self.params.episode_lead if gesture.cut else self.params.lead)
+            prototypes = self.prototypes(ident.class_id, start, t, gesture.cut)
             self.reproduced += bool(prototypes)
         category = Category(
             t=t, frame=gesture.end, gesture=index, winner=ident.winner, class_id=ident.class_id,
@@ -150,31 +163,50 @@ class MemoryCore:
         )
         return Answer(category, prototypes, pattern)
 
-    def _keep(self, pattern: Pattern) -> None:
-        self.motor.append(Motor(pattern.motor, pattern.motor_scale, pattern.frames, pattern.start, pattern.end))
+    def kin_membership(self, x: np.ndarray, class_id: int, cut: bool) -> float:
+        """The share of ``x``'s k nearest remembered patterns that are of ``class_id`` and
+        ended as it did (by a blank, or cut as an episode of a stretch with none).
+
+        A stretch that never ends is no gesture of the repertoire, whatever its pattern is
+        near: its nearest patterns must be episodes too, before one is answered by their
+        motion (without this, the first episodes of a still target, a pattern near nothing,
+        were answered by the motion of the gestures nearest to it). With no episodes
+        remembered, this is the map's own membership."""
+        classes = self.map.pattern_classes()
+        if not len(classes):
+            return 0.0
+        same = np.array([m.cut == cut for m in self.motor])
+        d = np.linalg.norm(self.map.patterns - x, axis=1)
+        nearest = np.argsort(d, kind="stable")[: self.map.params.k]
+        return float(np.mean((classes[nearest] == class_id) & same[nearest]))
+
+    def _keep(self, pattern: Pattern, cut: bool = False) -> None:
+        self.motor.append(Motor(pattern.motor, pattern.motor_scale, pattern.frames, pattern.start, pattern.end, cut))
         self.motor = self.motor[-self.params.som.max_patterns:]
 
     # ---- reproduction ---------------------------------------------------------------
-    def generic_motion(self, class_id: int) -> tuple[np.ndarray, int]:
+    def generic_motion(self, class_id: int, cut: bool = False) -> tuple[np.ndarray, int]:
         """The class's typical motion: (joints, frames + 1) displacement (rad), and its frames.
 
         The mean of the members' normalised trajectories, times their mean amplitude,
-        stretched over their mean duration.
+        stretched over their mean duration (the members that ended as ``cut`` says: the
+        gestures, or the episodes of stretches with no blank).
         """
-        motors = [self.motor[i] for i in self.map.members(class_id)]  # parallel to map.patterns
+        motors = [m for m in (self.motor[i] for i in self.map.members(class_id)) if m.cut == cut]
         if not motors:
             raise ValueError(f"class {class_id} has no remembered members")
         shape = np.mean([m.shape * m.scale for m in motors], axis=0)
         frames = int(round(np.mean([m.frames for m in motors])))
         return resample(shape, frames + 1), frames
 
-    def prototypes(self, class_id: int, start: int, t: float) -> list[Prototype]:
+    def prototypes(self, class_id: int, start: int, t: float, cut: bool = False) -> list[Prototype]:
         """One velocity prototype per joint that plays the class's typical motion from frame ``start``."""
-        motion, _ = self.generic_motion(class_id)
+        motion, _ = self.generic_motion(class_id, cut)
         # Clipped to what a command can say (the plant clips far tighter, to each joint's speed).
         rates = np.clip(np.diff(motion, axis=1) * self.params.fps, -MAX_COMMAND, MAX_COMMAND)
         return [Prototype(t=t, frame=start, joint=j, class_id=class_id, kind="velocity",
-                          values=[float(v) for v in rates[i]], frames_per_sample=1, gate_learning=True)
+                          values=[float(v) for v in rates[i]], frames_per_sample=1, gate_learning=True,
+                          yield_px=self.params.yield_px)
                 for i, j in enumerate(self.params.joints)]
 
     # ---- persistence ----------------------------------------------------------------
@@ -183,7 +215,7 @@ class MemoryCore:
         meta = {"params": self.params.model_dump(mode="json"), "mode": self.mode, "gestures": self.gestures,
                 "reproduced": self.reproduced, "skipped": self.skipped,
                 "frames": [m.frames for m in self.motor], "scales": [m.scale for m in self.motor],
-                "spans": [[m.start, m.end] for m in self.motor]}
+                "spans": [[m.start, m.end] for m in self.motor], "cuts": [m.cut for m in self.motor]}
         shapes = np.array([m.shape for m in self.motor]) if self.motor else np.zeros((0, len(self.params.joints), self.spec.detail))
         with atomic_writer(Path(path)) as f:
             np.savez(f, meta=np.array(json.dumps(meta)), shapes=shapes, **self.map.state())
@@ -198,8 +230,9 @@ class MemoryCore:
             raise ValueError(f"saved patterns have {saved.spec().length} values, this memory's have {self.spec.length}")
         self.map.load(state)
         spans = meta.get("spans", [[0, 0]] * len(meta["frames"]))
-        self.motor = [Motor(s, float(sc), int(fr), int(a), int(b)) for s, sc, fr, (a, b)
-                      in zip(state["shapes"], meta["scales"], meta["frames"], spans, strict=True)]
+        cuts = meta.get("cuts", [False] * len(meta["frames"]))
+        self.motor = [Motor(s, float(sc), int(fr), int(a), int(b), bool(c)) for s, sc, fr, (a, b), c
+                      in zip(state["shapes"], meta["scales"], meta["frames"], spans, cuts, strict=True)]
         self.gestures, self.reproduced, self.skipped = meta["gestures"], meta["reproduced"], meta["skipped"]
 
 

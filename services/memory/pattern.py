@@ -3,7 +3,10 @@
 A gesture is found by the blank periods around it: it starts at the first frame on
 which vision sees the target and ends at the last one before ``min_blank`` frames in a
 row with nothing seen (shorter dropouts stay inside the gesture). Nobody tells the
-memory where a gesture starts; the stimulus's label never reaches it.
+memory where a gesture starts; the stimulus's label never reaches it. A stimulus that
+never blanks (a target held in view for minutes) is cut into *episodes* of ``window``
+frames, each handed out like a gesture (``Gesture.cut``), so that what the head does
+over a long stretch is remembered and recognised like any behaviour, not discarded.
 
 The pattern of a gesture: each joint's motor command, as a displacement from the
 gesture's start (a position command minus the first one; a velocity command
@@ -51,6 +54,7 @@ class Gesture:
 
     samples: list[FrameSample]
     index: int = 0
+    cut: bool = False  # ended by the episode length (no blank): the next one starts at the next frame
 
     @property
     def start(self) -> int:
@@ -73,27 +77,32 @@ class Gesture:
 class Segmenter:
     """Cuts the frame stream into gestures at blank periods (no target seen)."""
 
-    def __init__(self, min_blank: int = 4, min_frames: int = 10, max_frames: int = 1800) -> None:
-        if min_blank < 1 or min_frames < 2:
-            raise ValueError(f"min_blank must be ≥ 1 and min_frames ≥ 2, got {min_blank}, {min_frames}")
-        self.min_blank, self.min_frames, self.max_frames = min_blank, min_frames, max_frames
+    def __init__(self, min_blank: int = 4, min_frames: int = 10, window: int = 120) -> None:
+        if min_blank < 1 or min_frames < 2 or window < min_frames:
+            raise ValueError(f"min_blank must be ≥ 1, min_frames ≥ 2 and window ≥ min_frames, "
+                             f"got {min_blank}, {min_frames}, {window}")
+        self.min_blank, self.min_frames, self.window = min_blank, min_frames, window
         self._open: list[FrameSample] = []
         self._blank = 0
         self.count = 0  # gestures handed out
-        self.discarded = 0  # too short, or too long to be a gesture
+        self.discarded = 0  # too short to be a gesture
 
     def closes_next(self) -> bool:
-        """Whether the next frame, if nothing is seen on it, ends a gesture."""
-        return bool(self._open) and self._blank == self.min_blank - 1
+        """Whether the next frame may end a gesture: if nothing is seen on it (its blank
+        period is then long enough), or if it is seen (the episode is then ``window`` long)."""
+        return bool(self._open) and (self._blank == self.min_blank - 1 or len(self._open) == self.window - 1)
 
     def add(self, sample: FrameSample) -> Gesture | None:
-        """Feed one frame (in frame order); returns a gesture when its blank period is long enough."""
+        """Feed one frame (in frame order); returns a gesture when its blank period is long
+        enough, or an episode when a stretch without one reaches ``window`` frames."""
         if sample.seen:
             self._open.append(sample)
             self._blank = 0
-            if len(self._open) > self.max_frames:  # a stimulus that never blanks is no gesture
-                self._open.clear()
-                self.discarded += 1
+            if len(self._open) >= self.window:
+                samples, self._open = self._open, []
+                gesture = Gesture(samples, self.count, cut=True)
+                self.count += 1
+                return gesture
             return None
         if not self._open:
             return None
@@ -152,6 +161,8 @@ def displacement(values: np.ndarray, kinds: list[str], dt: np.ndarray) -> np.nda
     """
     values = np.asarray(values, float)
     moving = [k for k in kinds if k != "hold"]
+    if len(set(moving)) > 1:
+        return _mixed_displacement(values, kinds, dt)
     if moving and moving[0] == "velocity":
         rates = np.where(np.array(kinds) == "hold", 0.0, values)
         out = np.concatenate([[0.0], np.cumsum(rates[:-1] * dt)])
@@ -164,6 +175,21 @@ def displacement(values: np.ndarray, kinds: list[str], dt: np.ndarray) -> np.nda
         else:
             last = held[i]
     return held - held[0]
+
+
+def _mixed_displacement(values: np.ndarray, kinds: list[str], dt: np.ndarray) -> np.ndarray:
+    """Position and velocity commands in one sequence (a joint that took up a memory
+    prototype, or gave one up): angles where it sent angles, rates integrated between."""
+    first = next(k for k in kinds if k != "hold")
+    angle = next(v for v, k in zip(values, kinds) if k != "hold") if first == "position" else 0.0
+    out = np.empty(len(values))
+    for i, (v, k) in enumerate(zip(values, kinds)):
+        if k == "position":
+            angle = float(v)
+        elif i > 0 and kinds[i - 1] == "velocity":
+            angle += float(values[i - 1] * dt[i - 1])
+        out[i] = angle
+    return out - out[0]
 
 
 def resample(sequence: np.ndarray, n: int) -> np.ndarray:

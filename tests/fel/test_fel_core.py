@@ -165,8 +165,8 @@ def test_prototype_playback_then_resume():
     c = FelController(FelParams(joint="pan"), mode="adaptive")
     c.play(Prototype(t=0, frame=10, joint="pan", class_id=1, kind="velocity", values=[0.5, -0.5],
                      frames_per_sample=2))
-    assert c.mode == "playback"
     kinds = [c.step(inp(k)) for k in range(8, 16)]
+    assert [s.kind for s in kinds[:2]] == ["position"] * 2  # adaptive until the prototype's frame
     assert [s.value for s in kinds[2:6]] == [0.5, 0.5, -0.5, -0.5]
     assert all(not s.learned for s in kinds[2:6])
     assert c.mode == "adaptive"

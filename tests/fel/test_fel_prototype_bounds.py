@@ -42,4 +42,6 @@ def test_a_controller_refuses_a_prototype_that_starts_too_far_ahead() -> None:
         c.play(_proto(frame=100 + MAX_PLAYBACK_FRAMES + 1, values=[0.5]))
     assert c.mode == "linear"
     c.play(_proto(frame=100 + MAX_PLAYBACK_FRAMES, values=[0.5]))
+    assert c.mode == "linear"  # until its frame
+    c.step(JointInput(frame=100 + MAX_PLAYBACK_FRAMES, t=0.0, seen=True, error=(10.0, 0.0)))
     assert c.mode == "playback"

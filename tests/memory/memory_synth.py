@@ -65,3 +65,16 @@ def stream(n: int, seed: int = 0, kinds: tuple[str, ...] = KINDS, noise: float =
     for _ in range(10):
         add(False, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0, 0.0))
     return frames, truth
+
+
+def still(frames: int, start: int = 0, seed: int = 0, noise: float = 0.0002) -> list[FrameSample]:
+    """A target held still in view for ``frames`` frames from frame ``start``: the joints hold
+    (position commands within ``noise`` rad) and the flow is vision's centroid noise."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(start, start + frames):
+        cmd = {"pan": 0.0, **{j: 0.05 + noise * rng.normal() for j in ("tilt", "vergence_left", "vergence_right")}}
+        kind = {"pan": "hold", **{j: "position" for j in ("tilt", "vergence_left", "vergence_right")}}
+        out.append(FrameSample(frame=k, t=k / 30, seen=True, command=cmd, kind=kind,
+                               flow=tuple(float(v) for v in 3.0 * rng.normal(size=4))))
+    return out

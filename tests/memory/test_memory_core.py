@@ -67,8 +67,8 @@ def test_a_prototype_drives_a_controller_in_playback_then_it_resumes():
     ctl.play(proto)
     updates_before = ctl.net.updates
     steps = []
-    for k in range(proto.frame - 2, proto.frame + len(proto.values) + 2):
-        steps.append(ctl.step(JointInput(frame=k, t=k / 30, seen=True, error=(40.0, 0.0), q=0.0)))
+    for k in range(proto.frame - 2, proto.frame + len(proto.values) + 2):  # (an error it tolerates)
+        steps.append(ctl.step(JointInput(frame=k, t=k / 30, seen=True, error=(5.0, 0.0), q=0.0)))
     played = [s for s in steps if s.kind == "velocity"]
     assert [s.value for s in played] == proto.values
     assert not any(s.learned for s in played)  # learning gated while the prototype plays
@@ -113,6 +113,16 @@ def test_a_state_for_another_layout_is_refused(tmp_path):
         other.restore(tmp_path / "m.npz")
 
 
+def _played(prototypes: list[Prototype], frames: list[tuple[int, bool, float]]) -> list:
+    """A vergence_left controller, adaptive, given the memory's prototypes and then stepped
+    through ``frames`` (frame, target seen, horizontal image error px): its steps."""
+    ctl = FelController(FelParams(joint="vergence_left"), mode="adaptive")
+    for p in prototypes:
+        if p.joint == "vergence_left":
+            ctl.play(p)
+    return [ctl.step(JointInput(frame=k, t=k / 30, seen=seen, error=(e, 0.0), q=0.0)) for k, seen, e in frames]
+
+
 def test_a_recognised_gesture_triggers_playback_that_gates_learning_an_unrecognised_one_does_not():
     """Precedence of the memory over adaptation (paper §4): a gesture of a known kind is
     recognised and answered by its class's prototype, and the controller playing it does
@@ -130,15 +140,77 @@ def test_a_recognised_gesture_triggers_playback_that_gates_learning_an_unrecogni
     assert all(a.category.reproduce and not a.category.novel and a.prototypes for a in recognised)
     assert all(a.category.novel and not a.category.reproduce and not a.prototypes for a in novel)
     recognised, novel = recognised[0], novel[0]
-
-    def learning(prototypes: list[Prototype], start: int) -> list[bool]:
-        ctl = FelController(FelParams(joint="vergence_left"), mode="adaptive")
-        for p in prototypes:
-            if p.joint == "vergence_left":
-                ctl.play(p)
-        return [ctl.step(JointInput(frame=k, t=k / 30, seen=True, error=(40.0, 0.0), q=0.0)).learned
-                for k in range(start, start + 20)]
-
-    assert not any(learning(recognised.prototypes, recognised.prototypes[0].frame))
+    start = recognised.prototypes[0].frame
+    # the target in view, moving as played (an image error the playback tolerates)
+    frames = [(k, True, 5.0) for k in range(start - 3, start + 20)]
+    played = _played(recognised.prototypes, frames)[3:]
+    assert [s.kind for s in played] == ["velocity"] * 20 and not any(s.learned for s in played)
     # (a controller's first update waits for its loop delay: 2 frames)
-    assert all(learning(novel.prototypes, recognised.prototypes[0].frame)[2:])
+    assert all(s.learned for s in _played(novel.prototypes, frames)[2:])
+
+
+def test_a_playback_yields_when_the_target_reappears_or_moves_otherwise():
+    """A prototype answers the gesture just seen; it must never stand in for the next one.
+    Played in the blank after its gesture, it gives way to tracking on the frame the target
+    reappears; played while the target is in view, on the frame the joint's image error
+    exceeds its ``yield_px`` (the target moves otherwise than the motion played). The
+    controller then tracks and learns again."""
+    core, _ = trained(60)
+    core.set_mode("recall")
+    answer = next(a for a in (core.add(f) for f in stream(2, seed=23)[0]) if a is not None and a.prototypes)
+    protos = answer.prototypes
+    start, values = protos[0].frame, next(p.values for p in protos if p.joint == "vergence_left")
+    assert len(values) > 30 and protos[0].yield_px == core.params.yield_px
+    end = answer.category.frame
+    # the blank after the gesture; 8 frames into the playback, the next gesture appears
+    frames = [(k, False, 0.0) for k in range(end + 1, start + 8)] + [(k, True, 40.0) for k in range(start + 8, start + 14)]
+    steps = _played(protos, frames)
+    playing = [s for s in steps if s.kind == "velocity"]
+    assert [s.value for s in playing] == values[:8]
+    after = steps[len(frames) - 6:]
+    assert [s.kind for s in after] == ["position"] * 6  # tracking from the frame it reappeared
+    assert [s.learned for s in after] == [False, False, True, True, True, True]  # (the loop delay)
+    # in view: played while the error is small, given up on the frame it grows past yield_px
+    frames = [(k, True, 5.0) for k in range(start - 2, start + 10)] + [(k, True, 40.0) for k in range(start + 10, start + 14)]
+    steps = _played(protos, frames)
+    assert [s.kind for s in steps] == ["position"] * 2 + ["velocity"] * 10 + ["position"] * 4
+    assert [s.value for s in steps[2:12]] == values[:10]
+
+
+def test_a_target_held_still_for_long_becomes_a_known_episode_whose_hold_gates_learning():
+    """A stimulus that never blanks is cut into episodes (4 s). A still target's first
+    episodes are near no episode the memory knows (the gestures near them ended by a blank),
+    so they are learned, not answered; once they are a class of their own, each next one is
+    answered by its hold (rates near zero), under which the controllers do not learn:
+    fixation stops wearing down what the gestures taught (their weight decay); a target
+    that starts to move takes the head back from the hold (``yield_px``)."""
+    from memory_synth import still
+
+    core, _ = trained(60)
+    gesture_classes = set(core.map.classes)
+    frames = still(120 * 20, start=10_000)
+    answers, playing_until = [], -1
+    for f in frames:
+        a = core.add(dataclasses.replace(f, playback=f.frame <= playing_until))
+        if a is not None:
+            answers.append(a)
+            if a.prototypes:
+                playing_until = a.prototypes[0].frame + len(a.prototypes[0].values) - 1
+    assert len(answers) == 20 and all(a.pattern.frames == 120 for a in answers)
+    answered = [i for i, a in enumerate(answers) if a.prototypes]
+    assert answered and answered[0] >= 3  # the first are learned, not answered...
+    assert answered == list(range(answered[0], 20))  # ...then every one, without a gap:
+    for a, b in zip(answered, answered[1:]):
+        first, then = answers[a].prototypes[0], answers[b].prototypes[0]
+        assert then.frame == first.frame + len(first.values)  # each hold takes over from the last
+        assert then.frame == answers[b].category.frame + 1 + core.params.episode_lead
+    cls = answers[answered[0]].category.class_id
+    assert cls not in gesture_classes and all(answers[i].category.class_id == cls for i in answered)
+    hold = answers[answered[-1]].prototypes
+    # a hold: over its 4 s it moves no joint further than the commands' own noise (2e-4 rad)
+    assert max(np.abs(np.cumsum(p.values) / 30).max() for p in hold) < 5e-4
+    start = hold[0].frame
+    steps = _played(hold, [(k, True, 0.5) for k in range(start - 3, start + 30)]
+                    + [(k, True, 30.0) for k in range(start + 30, start + 35)])
+    assert [s.kind for s in steps[3:33]] == ["velocity"] * 30 and not any(s.learned for s in steps[3:33])
+    assert [s.kind for s in steps[33:]] == ["position"] * 5  # it moved: tracking again

@@ -77,3 +77,32 @@ def test_pattern_is_fixed_length_and_removes_amplitude_and_duration():
 def test_contaminated_gesture_is_flagged():
     s = FrameSample(0, 0.0, True, {}, {}, (0.0,) * 4, playback=True)
     assert Gesture([s]).contaminated
+
+
+def test_a_stretch_that_never_blanks_is_cut_into_episodes_each_announced_the_frame_before():
+    def sample(k: int, seen: bool) -> FrameSample:
+        return FrameSample(k, k / 30, seen, {"tilt": 0.0}, {"tilt": "position"}, (0.0,) * 4)
+
+    seen = [False] * 5 + [True] * 250 + [False] * 6
+    seg = Segmenter(min_blank=4, min_frames=10, window=100)
+    found, announced = [], []
+    for k, s in enumerate(seen):
+        announced.append(seg.closes_next())
+        g = seg.add(sample(k, s))
+        if g is not None:
+            found.append(g)
+    assert [(g.start, g.end, g.cut) for g in found] == [(5, 104, True), (105, 204, True), (205, 254, False)]
+    # the frame that ends each (its last, or its blank's fourth) was announced, and only those
+    assert [k for k, a in enumerate(announced) if a] == [104, 204, 254 + 4]
+
+
+def test_displacement_of_a_joint_that_switches_between_position_and_velocity():
+    dt = np.full(5, 0.1)
+    # angles, then rates (a prototype took the joint), then angles again
+    np.testing.assert_allclose(
+        displacement(np.array([1.0, 1.1, 2.0, -1.0, 0.0, 1.3]),
+                     ["position", "position", "velocity", "velocity", "velocity", "position"], dt),
+        [0.0, 0.1, 0.1, 0.3, 0.2, 0.3])
+    # the same numbers as before for sequences of one kind
+    np.testing.assert_allclose(displacement(np.array([0.0, 2.0, 9.0, 1.0]), ["hold", "velocity", "hold", "velocity"], dt[:3]),
+                               [0.0, 0.0, 0.2, 0.2])
