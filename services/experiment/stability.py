@@ -7,7 +7,8 @@ repertoire), (b) a discontinuity regime, (c) the repertoire again: the same draw
 resumes the controllers' weights (and the memory's map) the phase before left. The same
 runs are made with the memory (in each phase the mode the file gives) and without it.
 Scored: the tracking error over (c) against ``a_end``, per arm, and the error gesture by
-gesture through (c).
+gesture through (c); and how the adaptive joints spent (b): the share of its frames on
+which they played a memory prototype, and on which they learned.
 
 It is not part of ``escher reproduce``'s plan (so the committed report's plan is that
 code's); ``escher stability`` runs it and writes ``stability.json``.
@@ -111,6 +112,26 @@ def score_arm(a_end, c) -> dict[str, object]:
             "curve_c": ec}
 
 
+def phase_use(path: Path, joints: tuple[str, ...] = ("tilt", "vergence_left", "vergence_right")) -> dict[str, float]:
+    """How the joints spent a run: the share of their frames in mode ``playback`` (a memory
+    prototype drove them, learning gated) and the share on which they learned."""
+    from escher.schemas.codec import decode_any
+    from escher.schemas.messages import FelDiagnostics
+    from escher.services.recorder.read import Report, read_messages
+
+    played = learned = frames = 0
+    for rec in read_messages(Path(path), Report(Path(path))):
+        if not rec.key.endswith("/diagnostics"):
+            continue
+        m = decode_any(rec.payload)
+        if isinstance(m, FelDiagnostics) and m.joint in joints:
+            frames += 1
+            played += m.mode == "playback"
+            learned += m.learning
+    return {"playback_share": played / frames if frames else math.nan,
+            "learning_share": learned / frames if frames else math.nan}
+
+
 def score_stability(out: Path, seed: int) -> dict:
     from .memory_score import load
 
@@ -118,7 +139,8 @@ def score_stability(out: Path, seed: int) -> dict:
     for arm in ARMS:
         a = load(out / f"seed{seed}" / f"stability_{arm}_a_end" / "run.mcap")
         c = load(out / f"seed{seed}" / f"stability_{arm}_c" / "run.mcap")
-        result[arm] = score_arm(a, c)
+        b = phase_use(out / f"seed{seed}" / f"stability_{arm}_b" / "run.mcap")
+        result[arm] = {**score_arm(a, c), **{f"b_{k}": v for k, v in b.items()}}
     return result
 
 
@@ -128,12 +150,15 @@ def markdown(results: dict[str, dict], quick: bool) -> str:
              "Phases (`services/experiment/stability.yaml`): (a) the repertoire, its end a probe draw; (b) a "
              "still target; (c) the probe draw again. Tracking error (RMS px, both eyes, each gesture's first "
              f"{ACQUIRE_S} s left out). Goal: (c) / end of (a) ≤ 1.1 with the memory, ≥ 1.3 without.", "",
-             "| seed | arm | end of (a), px | (c), px | (c) / end of (a) | first third of (c) / end of (a) |",
-             "|---|---|---|---|---|---|"]
+             "| seed | arm | end of (a), px | (c), px | (c) / end of (a) | first third of (c) / end of (a) "
+             "| (b) under a prototype | (b) learning |",
+             "|---|---|---|---|---|---|---|---|"]
     for seed, arms in results.items():
         for arm, r in arms.items():
+            use = " | ".join(f"{r[k]:.0%}" if math.isfinite(r.get(k, math.nan)) else "—"
+                             for k in ("b_playback_share", "b_learning_share"))
             lines.append(f"| {seed} | {arm} | {r['rms_end_of_a']:.1f} | {r['rms_c']:.1f} | "
-                         f"{r['c_over_end_of_a']:.2f} | {r['first_third_of_c_over_end_of_a']:.2f} |")
+                         f"{r['c_over_end_of_a']:.2f} | {r['first_third_of_c_over_end_of_a']:.2f} | {use} |")
     return "\n".join(lines) + "\n"
 
 

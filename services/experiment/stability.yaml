@@ -18,6 +18,12 @@
 # the controllers). A still target that the head fixates does: each controller keeps
 # learning from an error near zero, and its weight decay (1e-4 of every weight per
 # update) erodes what the gestures taught it (1.27 over (c), 1.65 over its first third).
+#
+# With the memory, (b) is a stretch with no blank: the memory cuts it into episodes of 4 s,
+# learns the first (novel: the controllers adapt) and, once they are a class of their own,
+# answers each next one with its hold, under which the controllers do not learn; in (c) it
+# answers each recognised gesture after its end, and the reproduction gives way to tracking
+# when the next gesture appears (docs/stability/README.md).
 phases:
   - name: a
     duration_s: 240

@@ -131,7 +131,7 @@ class PatternSpec:
     stride: int = 1
     per: Literal["group", "sequence"] = "group"
     motor_floor: float = 1e-3  # rad: a displacement below this is noise, not motion
-    flow_floor: float = 5.0  # px/s
+    flow_floor: float = 10.0  # px/s: a still target's flow (vision's noise) peaks at 7.3 over an episode
     detail: int = 32  # samples kept of the motor trajectories, for the prototype
 
     @property

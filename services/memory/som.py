@@ -9,7 +9,10 @@ fixed number of gestures. Here, after ``n`` patterns,
     sigma(n) = sigma_floor + (sigma0 - sigma_floor) / (1 + n / tau)
 
 so the map orders itself quickly and stays plastic (a new kind of gesture still finds
-room on it) without forgetting what it knows (the floor is small).
+room on it) without forgetting what it knows (the floor is small). The learning rate's
+floor is 0.1: at 0.05, the quick reproduction's map (68 gestures) split the circular
+gestures into two classes; at 0.1, on the eight training runs replayed (quick seeds 0 to
+2, full seeds 0 to 4), every map has the four kinds as its classes, none separated worse.
 
 Emergent classes are read off the map automatically, by a hierarchical cut of its
 prototypes: the codebook vectors of units that won at least one remembered pattern are
@@ -55,7 +58,7 @@ class SomParams(BaseModel):
     rows: int = Field(8, ge=2, le=64)
     cols: int = Field(8, ge=2, le=64)
     eta0: float = Field(0.5, gt=0, le=1)
-    eta_floor: float = Field(0.05, ge=0, le=1)
+    eta_floor: float = Field(0.1, ge=0, le=1)
     sigma0: float = Field(3.0, gt=0)
     sigma_floor: float = Field(0.7, gt=0)
     tau: float = Field(20.0, gt=0, description="patterns over which the schedule halves towards its floor")

@@ -59,7 +59,9 @@ def test_the_table_and_the_curve_show_each_seed_and_arm(tmp_path):
     from escher.services.experiment.stability import figure, markdown
 
     r = score_arm(_data([10.0, 10.0, 10.0]), _data([20.0, 10.0, 10.0]))
-    results = {"0": {"memory": r, "none": r}, "1": {"memory": r, "none": r}}
+    held = {**r, "b_playback_share": 0.9, "b_learning_share": 0.1}
+    results = {"0": {"memory": held, "none": r}, "1": {"memory": held, "none": r}}
     text = markdown(results, quick=True)
     assert text.count("| 1.41 |") == 4 and "quick: indicative" in text
+    assert text.count("| 90% | 10% |") == 2 and text.count("| — | — |") == 2  # how (b) was spent
     assert (tmp_path / figure(results, tmp_path / "c.png")).stat().st_size > 5000

@@ -78,3 +78,19 @@ def still(frames: int, start: int = 0, seed: int = 0, noise: float = 0.0002) -> 
         out.append(FrameSample(frame=k, t=k / 30, seen=True, command=cmd, kind=kind,
                                flow=tuple(float(v) for v in 3.0 * rng.normal(size=4))))
     return out
+
+
+def sweep(kind: str, frames: int, start: int = 0, amp: float = 0.12, seed: int = 0) -> list[FrameSample]:
+    """One cycle of a gesture of ``kind`` drawn out over ``frames`` frames from ``start``,
+    with no blank around it (as ``stream`` draws its gestures, slower)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(frames):
+        tilt, vl, vr, fx, fy, fd = motion(kind, amp, 2 * math.pi * i / (frames - 1))
+        gain = 600 * amp * 2 * math.pi / (frames / 30)
+        flow = (gain * (fx + 0.2 * fd), gain * fy, gain * (fx - 0.2 * fd), gain * fy)
+        cmd = {"pan": 0.0, "tilt": tilt, "vergence_left": vl, "vergence_right": vr}
+        kinds = {"pan": "hold", **{j: "position" for j in ("tilt", "vergence_left", "vergence_right")}}
+        out.append(FrameSample(frame=start + i, t=(start + i) / 30, seen=True, command=cmd, kind=kinds,
+                               flow=tuple(float(v + 3.0 * rng.normal()) for v in flow)))
+    return out

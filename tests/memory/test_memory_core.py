@@ -214,3 +214,27 @@ def test_a_target_held_still_for_long_becomes_a_known_episode_whose_hold_gates_l
                     + [(k, True, 30.0) for k in range(start + 30, start + 35)])
     assert [s.kind for s in steps[3:33]] == ["velocity"] * 30 and not any(s.learned for s in steps[3:33])
     assert [s.kind for s in steps[33:]] == ["position"] * 5  # it moved: tracking again
+
+
+def test_an_episode_answers_only_to_episodes():
+    """A stretch with no blank, cut at 4 s, whose pattern is that of a known gesture (a
+    horizontal sweep drawn out over the 4 s) is near that gesture's class, but no gesture of
+    the repertoire goes on without a blank: it is not answered by the gesture's motion. The
+    same sweep between blanks is a gesture, and is."""
+    from memory_synth import sweep
+
+    core, _ = trained(60)
+    core.set_mode("recall")
+
+    def blank(after: int) -> list:
+        return [dataclasses.replace(f, seen=False) for f in sweep("horizontal", 10, start=after)]
+
+    answers = [a for a in (core.add(f) for f in sweep("horizontal", 120, start=10_000) + blank(10_120)
+                           + sweep("horizontal", 75, start=20_000) + blank(20_075)) if a is not None]
+    episode, gesture = answers
+    assert episode.pattern.frames == 120 and gesture.pattern.frames == 75
+    known = core.map.identify(episode.pattern.vector)
+    assert known.class_id == gesture.category.class_id and known.membership >= 0.8  # the map's own vote
+    assert core.kin_membership(episode.pattern.vector, known.class_id, cut=True) == 0.0
+    assert not episode.prototypes and not episode.category.reproduce
+    assert gesture.prototypes and gesture.category.reproduce

@@ -1,9 +1,9 @@
 """A lockstep memory run is a function of its seed: the memory is a lockstep participant
 (escher.lockstep), so its prototypes reach the controllers before the frame after the one
 that made them, whatever the machine's speed, and two runs of the same seed record the
-same categories, prototypes, memory answers and joint commands, bit for bit but for the
-mode label a controller reports on the blank frames just after a gesture's end (see the
-comment in _fingerprint). No prototype is late."""
+same categories, prototypes, memory answers, joint commands and diagnostics, bit for bit,
+the mode each controller reports included (a controller goes on as it was until a
+prototype's frame, however early the prototype reached it). No prototype is late."""
 
 from __future__ import annotations
 
@@ -15,11 +15,11 @@ from pathlib import Path
 import pytest
 
 from escher.schemas.codec import decode_any
-from escher.schemas.messages import FelDiagnostics, JointCommand, Prototype
+from escher.schemas.messages import JointCommand, Prototype
 from escher.services.experiment.memory_plan import MemoryRun
 from escher.services.experiment.memory_stack import execute_memory
 from escher.services.experiment.plan import ADAPTIVE, HELD, Run, _joints
-from escher.services.plant.stimuli import Gestures, Scenario
+from escher.services.plant.stimuli import FixedLight, Gestures, Scenario
 from escher.services.recorder.read import Report, read_messages
 
 from escher_support import free_port
@@ -27,11 +27,19 @@ from escher_support import free_port
 HASHED = ("memory/category", "memory/answer", "memory/prototype/", "joint/")
 
 
-def _run(tmp: Path, name: str) -> Path:
-    scenario = Scenario(name="gestures_det", seed=7, duration_s=21.0,
-                        stimulus=Gestures(cycles=(1, 1), duration_s=(1.0, 1.5), amplitude_m=(0.1, 0.2),
-                                          blank_s=(0.6, 0.8)))
-    run = Run(name="memory_det", experiment="memory", scenario=scenario, duration_s=20.0,
+STIMULI = {
+    # prototypes played in the blanks after gestures (and given up when the next appears)
+    "gestures": (20.0, Gestures(cycles=(1, 1), duration_s=(1.0, 1.5), amplitude_m=(0.1, 0.2), blank_s=(0.6, 0.8))),
+    # a target held still: episodes of 4 s, answered from the third on by a hold that
+    # takes over from the last while the target is in view (the tightest timing)
+    "still": (26.0, FixedLight()),
+}
+
+
+def _run(tmp: Path, name: str, stimulus: str) -> Path:
+    duration, params = STIMULI[stimulus]
+    scenario = Scenario(name=f"{stimulus}_det", seed=7, duration_s=duration + 1, stimulus=params)
+    run = Run(name="memory_det", experiment="memory", scenario=scenario, duration_s=duration,
               joints=_joints(HELD, ADAPTIVE, ADAPTIVE, ADAPTIVE))
     # A fresh map in full mode: it learns, and from its first classes on it reproduces.
     mr = MemoryRun(run=run, memory="full", threshold=0.5)
@@ -48,13 +56,7 @@ def _fingerprint(recording: Path) -> tuple[dict[str, str], list[Prototype], dict
         if not rel.startswith(HASHED):
             continue
         m = decode_any(rec.payload)
-        payload = rec.payload
-        if isinstance(m, (JointCommand, FelDiagnostics)):
-            # All but the mode label: a controller's prototype callback and its frame
-            # callbacks run on threads of their own, so under load it may report
-            # `playback` one or two blank frames later; what it commands is the same.
-            payload = json.dumps(m.model_dump(mode="json", exclude={"mode"}), sort_keys=True).encode()
-        by_key[rel].append((m.frame, hashlib.sha256(payload).hexdigest()))
+        by_key[rel].append((m.frame, hashlib.sha256(rec.payload).hexdigest()))
         if isinstance(m, Prototype):
             protos.append(m)
         elif isinstance(m, JointCommand):
@@ -64,13 +66,14 @@ def _fingerprint(recording: Path) -> tuple[dict[str, str], list[Prototype], dict
 
 
 @pytest.mark.timeout(1200)
-def test_a_lockstep_memory_run_is_bit_identical_across_runs_and_never_late(tmp_path):
-    first, protos, modes = _fingerprint(_run(tmp_path, "a"))
+@pytest.mark.parametrize("stimulus", sorted(STIMULI))
+def test_a_lockstep_memory_run_is_bit_identical_across_runs_and_never_late(tmp_path, stimulus):
+    first, protos, modes = _fingerprint(_run(tmp_path, "a", stimulus))
     assert protos, "the run must reproduce something for the test to mean anything"
     assert {"memory/category", "memory/answer"} <= first.keys()
     # Never late: every joint's command for a prototype's first frame already plays it
     # (a prototype stamped after the run's last frame never plays).
     played = [p for p in protos if p.frame <= max(modes)]
     assert played and all(modes[p.frame].get(p.joint) == "playback" for p in played)
-    second, _, _ = _fingerprint(_run(tmp_path, "b"))
+    second, _, _ = _fingerprint(_run(tmp_path, "b", stimulus))
     assert second == first
