@@ -35,9 +35,10 @@ being judged (no efference copy in its input). Both learn from the reflex alone.
 Modes: ``held`` (frozen), ``linear`` (reflex only: the paper's reference eye),
 ``adaptive`` (reflex + network, learning), ``fixed`` (reflex + network, no learning),
 ``playback`` (a memory prototype plays through the joint; learning is gated). A
-prototype waits for its frame while the joint goes on as it was, and from its second
-frame yields to tracking when the target reappears after a blank or the joint's image
-error exceeds the prototype's ``yield_px``: the motion in view is not the one played.
+prototype waits for its frame while the joint goes on as it was (it is dropped if the
+target reappears first), and from its second frame yields to tracking when the target
+reappears after a blank or the joint's image error exceeds the prototype's
+``yield_px``: the motion in view is not the one played.
 """
 
 from __future__ import annotations
@@ -261,6 +262,7 @@ class FelController:
         self._sent: deque[float] = deque([0.0, 0.0], maxlen=2)  # efference copy, newest first
         self._playback: _Playback | None = None
         self._next: Prototype | None = None  # a prototype waiting for its frame
+        self._next_blank = False  # the target was unseen on a frame since it came
         self._seen_before = False  # the target was seen on the frame before
         self.motion = TargetMotion(params.predict_window, max(1.0, float(params.delay_frames)))
         self._q: deque[tuple[int, float]] = deque(maxlen=3)  # (frame, encoder), newest last
@@ -331,9 +333,13 @@ class FelController:
             # Waiting that long would hold whatever plays now: a prototype starts soon or never.
             raise ValueError(f"prototype starts at frame {prototype.frame}, {prototype.frame - newest} "
                              f"frames after this controller's newest; at most {MAX_PLAYBACK_FRAMES}")
-        self._next = prototype
+        self._next, self._next_blank = prototype, False
 
     def _playback_step(self, x: JointInput) -> Step | None:
+        if self._next is not None and x.frame < self._next.frame:
+            if x.seen and self._next_blank:
+                self._next = None  # the target is back before the prototype's frame: it answered a gesture gone by
+            self._next_blank = self._next_blank or not x.seen
         if self._next is not None and x.frame >= self._next.frame:
             resume = self._playback.resume if self._playback else self.mode
             self._playback = _Playback(self._next, resume, blank=not self._seen_before)

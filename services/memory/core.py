@@ -53,6 +53,7 @@ class MemoryParams(BaseModel):
     min_blank: int = Field(4, ge=1, description="frames with nothing seen that end a gesture")
     min_frames: int = Field(10, ge=2, description="shorter gestures are ignored")
     window: int = Field(120, ge=10, description="a stretch seen this long without a blank is cut into an episode")
+    episode: int = Field(30, ge=10, description="...and then every this many frames while it goes on")
     lead: int = Field(12, ge=1, description="frames between a gesture's last frame and its prototype's first")
     episode_lead: int = Field(
         3, ge=1, description="the same after an episode (a prototype needs 3 frames to reach the controllers "
@@ -96,7 +97,8 @@ class MemoryCore:
         self.params = params or MemoryParams()
         self.mode = self._check_mode(mode)
         self.spec = self.params.spec()
-        self.segmenter = Segmenter(self.params.min_blank, self.params.min_frames, self.params.window)
+        self.segmenter = Segmenter(self.params.min_blank, self.params.min_frames, self.params.window,
+                                   self.params.episode)
         self.map = SensorimotorMap(self.spec.length, self.params.som)
         self.motor: list[Motor] = []  # parallel to self.map.patterns
         self.gestures = 0
@@ -123,7 +125,7 @@ class MemoryCore:
         p = self.params
         eta, sigma = self.map.rates()
         return {"threshold": p.threshold, "lead": p.lead, "reproduce_after": p.reproduce_after,
-                "yield_px": p.yield_px, "window": p.window,
+                "yield_px": p.yield_px, "window": p.window, "episode": p.episode,
                 "rows": p.som.rows, "cols": p.som.cols, "pattern_length": self.spec.length,
                 "stride": p.stride, "gestures": self.gestures, "updates": self.map.updates,
                 "remembered": len(self.motor), "classes": len(self.map.classes),

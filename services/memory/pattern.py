@@ -4,9 +4,10 @@ A gesture is found by the blank periods around it: it starts at the first frame 
 which vision sees the target and ends at the last one before ``min_blank`` frames in a
 row with nothing seen (shorter dropouts stay inside the gesture). Nobody tells the
 memory where a gesture starts; the stimulus's label never reaches it. A stimulus that
-never blanks (a target held in view for minutes) is cut into *episodes* of ``window``
-frames, each handed out like a gesture (``Gesture.cut``), so that what the head does
-over a long stretch is remembered and recognised like any behaviour, not discarded.
+never blanks (a target held in view for minutes) is cut into *episodes*, each handed out
+like a gesture (``Gesture.cut``): the first after ``window`` frames (longer than any
+gesture), the next every ``episode`` frames while the stretch goes on, so that what the
+head does over a long stretch is remembered and recognised like any behaviour, and soon.
 
 The pattern of a gesture: each joint's motor command, as a displacement from the
 gesture's start (a position command minus the first one; a velocity command
@@ -77,36 +78,43 @@ class Gesture:
 class Segmenter:
     """Cuts the frame stream into gestures at blank periods (no target seen)."""
 
-    def __init__(self, min_blank: int = 4, min_frames: int = 10, window: int = 120) -> None:
-        if min_blank < 1 or min_frames < 2 or window < min_frames:
-            raise ValueError(f"min_blank must be ≥ 1, min_frames ≥ 2 and window ≥ min_frames, "
-                             f"got {min_blank}, {min_frames}, {window}")
-        self.min_blank, self.min_frames, self.window = min_blank, min_frames, window
+    def __init__(self, min_blank: int = 4, min_frames: int = 10, window: int = 120, episode: int = 30) -> None:
+        if min_blank < 1 or min_frames < 2 or not min_frames <= episode <= window:
+            raise ValueError(f"min_blank must be ≥ 1, min_frames ≥ 2 and min_frames ≤ episode ≤ window, "
+                             f"got {min_blank}, {min_frames}, {episode}, {window}")
+        self.min_blank, self.min_frames, self.window, self.episode = min_blank, min_frames, window, episode
         self._open: list[FrameSample] = []
         self._blank = 0
+        self._going_on = False  # the open stretch goes on from an episode just cut
         self.count = 0  # gestures handed out
         self.discarded = 0  # too short to be a gesture
 
+    def _length(self) -> int:
+        return self.episode if self._going_on else self.window
+
     def closes_next(self) -> bool:
         """Whether the next frame may end a gesture: if nothing is seen on it (its blank
-        period is then long enough), or if it is seen (the episode is then ``window`` long)."""
-        return bool(self._open) and (self._blank == self.min_blank - 1 or len(self._open) == self.window - 1)
+        period is then long enough), or if it is seen (an episode is then long enough)."""
+        return (bool(self._open) and self._blank == self.min_blank - 1) or len(self._open) == self._length() - 1
 
     def add(self, sample: FrameSample) -> Gesture | None:
         """Feed one frame (in frame order); returns a gesture when its blank period is long
-        enough, or an episode when a stretch without one reaches ``window`` frames."""
+        enough, or an episode when a stretch without one is ``window`` frames long (or, if
+        it goes on from one, ``episode`` frames)."""
         if sample.seen:
             self._open.append(sample)
             self._blank = 0
-            if len(self._open) >= self.window:
-                samples, self._open = self._open, []
+            if len(self._open) >= self._length():
+                samples, self._open, self._going_on = self._open, [], True
                 gesture = Gesture(samples, self.count, cut=True)
                 self.count += 1
                 return gesture
             return None
+        self._blank += 1
+        if self._blank >= self.min_blank:
+            self._going_on = False  # a blank long enough: what comes next is a new stretch
         if not self._open:
             return None
-        self._blank += 1
         if self._blank < self.min_blank:
             self._open.append(sample)  # a dropout inside the gesture, for now
             return None

@@ -175,20 +175,25 @@ def test_a_playback_yields_when_the_target_reappears_or_moves_otherwise():
     steps = _played(protos, frames)
     assert [s.kind for s in steps] == ["position"] * 2 + ["velocity"] * 10 + ["position"] * 4
     assert [s.value for s in steps[2:12]] == values[:10]
+    # the next gesture appears before the prototype's frame: it never plays
+    frames = [(k, False, 0.0) for k in range(end + 1, start - 3)] + [(k, True, 40.0) for k in range(start - 3, start + 5)]
+    assert all(s.kind == "hold" for s in _played(protos, frames)[:-8])
+    assert [s.kind for s in _played(protos, frames)[-8:]] == ["position"] * 8
 
 
 def test_a_target_held_still_for_long_becomes_a_known_episode_whose_hold_gates_learning():
-    """A stimulus that never blanks is cut into episodes (4 s). A still target's first
-    episodes are near no episode the memory knows (the gestures near them ended by a blank),
-    so they are learned, not answered; once they are a class of their own, each next one is
-    answered by its hold (rates near zero), under which the controllers do not learn:
+    """A stimulus that never blanks is cut into episodes (the first after 4 s, then every
+    second). A still target's first episodes are near no episode the memory knows (the
+    gestures near them ended by a blank), so they are learned, not answered; once they are a
+    class of their own, each next one is answered by its hold (rates near zero), under which
+    the controllers do not learn:
     fixation stops wearing down what the gestures taught (their weight decay); a target
     that starts to move takes the head back from the hold (``yield_px``)."""
     from memory_synth import still
 
     core, _ = trained(60)
     gesture_classes = set(core.map.classes)
-    frames = still(120 * 20, start=10_000)
+    frames = still(120 + 30 * 40, start=10_000)
     answers, playing_until = [], -1
     for f in frames:
         a = core.add(dataclasses.replace(f, playback=f.frame <= playing_until))
@@ -196,24 +201,24 @@ def test_a_target_held_still_for_long_becomes_a_known_episode_whose_hold_gates_l
             answers.append(a)
             if a.prototypes:
                 playing_until = a.prototypes[0].frame + len(a.prototypes[0].values) - 1
-    assert len(answers) == 20 and all(a.pattern.frames == 120 for a in answers)
+    assert [a.pattern.frames for a in answers] == [120] + [30] * 40
     answered = [i for i, a in enumerate(answers) if a.prototypes]
-    assert answered and answered[0] >= 3  # the first are learned, not answered...
-    assert answered == list(range(answered[0], 20))  # ...then every one, without a gap:
+    assert answered and 3 <= answered[0] <= 10  # the first are learned, not answered...
+    assert answered == list(range(answered[0], 41))  # ...then every one, without a gap:
     for a, b in zip(answered, answered[1:]):
         first, then = answers[a].prototypes[0], answers[b].prototypes[0]
-        assert then.frame == first.frame + len(first.values)  # each hold takes over from the last
+        assert then.frame <= first.frame + len(first.values)  # each hold takes over before the last ends
         assert then.frame == answers[b].category.frame + 1 + core.params.episode_lead
     cls = answers[answered[0]].category.class_id
     assert cls not in gesture_classes and all(answers[i].category.class_id == cls for i in answered)
     hold = answers[answered[-1]].prototypes
-    # a hold: over its 4 s it moves no joint further than the commands' own noise (2e-4 rad)
+    # a hold: over its second it moves no joint further than the commands' own noise (2e-4 rad)
     assert max(np.abs(np.cumsum(p.values) / 30).max() for p in hold) < 5e-4
     start = hold[0].frame
-    steps = _played(hold, [(k, True, 0.5) for k in range(start - 3, start + 30)]
-                    + [(k, True, 30.0) for k in range(start + 30, start + 35)])
-    assert [s.kind for s in steps[3:33]] == ["velocity"] * 30 and not any(s.learned for s in steps[3:33])
-    assert [s.kind for s in steps[33:]] == ["position"] * 5  # it moved: tracking again
+    steps = _played(hold, [(k, True, 0.5) for k in range(start - 3, start + 20)]
+                    + [(k, True, 30.0) for k in range(start + 20, start + 25)])
+    assert [s.kind for s in steps[3:23]] == ["velocity"] * 20 and not any(s.learned for s in steps[3:23])
+    assert [s.kind for s in steps[23:]] == ["position"] * 5  # it moved: tracking again
 
 
 def test_an_episode_answers_only_to_episodes():

@@ -83,17 +83,22 @@ def test_a_stretch_that_never_blanks_is_cut_into_episodes_each_announced_the_fra
     def sample(k: int, seen: bool) -> FrameSample:
         return FrameSample(k, k / 30, seen, {"tilt": 0.0}, {"tilt": "position"}, (0.0,) * 4)
 
-    seen = [False] * 5 + [True] * 250 + [False] * 6
-    seg = Segmenter(min_blank=4, min_frames=10, window=100)
+    # a stretch of 170 frames (a 2-frame dropout in it), a blank, a stretch of 120
+    seen = [False] * 5 + [True] * 140 + [False] * 2 + [True] * 28 + [False] * 6 + [True] * 120 + [False] * 6
+    seg = Segmenter(min_blank=4, min_frames=10, window=100, episode=30)
     found, announced = [], []
     for k, s in enumerate(seen):
         announced.append(seg.closes_next())
         g = seg.add(sample(k, s))
         if g is not None:
             found.append(g)
-    assert [(g.start, g.end, g.cut) for g in found] == [(5, 104, True), (105, 204, True), (205, 254, False)]
+    # the first episode after `window` frames, the next every `episode` while the stretch goes on
+    # (a dropout does not end it, and counts in its length), and after a blank, `window` again
+    assert [(g.start, g.end, g.cut) for g in found] == [
+        (5, 104, True), (105, 134, True), (135, 164, True), (165, 174, False),
+        (181, 280, True), (281, 300, False)]
     # the frame that ends each (its last, or its blank's fourth) was announced, and only those
-    assert [k for k, a in enumerate(announced) if a] == [104, 204, 254 + 4]
+    assert [k for k, a in enumerate(announced) if a] == [104, 134, 164, 174 + 4, 280, 300 + 4]
 
 
 def test_displacement_of_a_joint_that_switches_between_position_and_velocity():
