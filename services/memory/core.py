@@ -9,8 +9,9 @@ on), it also answers with one :class:`Prototype` per joint: the class's generic 
 pattern, the average of its members' normalised motor trajectories scaled back by their
 mean amplitude and stretched to their mean duration, sent as joint *rates*
 (``kind="velocity"``), stamped to start ``lead`` frames after the gesture's last frame
-(``episode_lead`` after an episode's: a stretch with no blank, cut at ``window`` frames,
-whose successor is already in view). A prototype yields to tracking (the controller
+(``episode_lead`` after an episode's: a part of a stretch with no blank, cut after
+``window`` frames and then every ``episode``, whose successor is already in view; each
+part of a stretch answers only to its like, :meth:`MemoryCore.kin_membership`). A prototype yields to tracking (the controller
 stops it) when the target reappears after a blank, or when the joint's image error
 exceeds ``yield_px``: the gesture in front of the head is not the one played.
 
@@ -78,7 +79,7 @@ class Motor:
     frames: int
     start: int = 0  # the gesture's first and last frame (for scoring against the stimulus)
     end: int = 0
-    cut: bool = False  # an episode of a stretch with no blank (see pattern.Segmenter)
+    part: str = "gesture"  # or a part of a stretch with no blank (pattern.Gesture.part)
 
 
 @dataclass
@@ -149,14 +150,14 @@ class MemoryCore:
             self.skipped += 1
         elif learn:
             self.map.learn(pattern.vector)
-            self._keep(pattern, gesture.cut)
+            self._keep(pattern, gesture.part)
         ident = self.map.identify(pattern.vector) if learn and not gesture.contaminated else known
         prototypes: list[Prototype] = []
         if (self.mode in ("recall", "full") and ident.class_id is not None and not known.novel
-                and self.kin_membership(pattern.vector, ident.class_id, gesture.cut) >= self.params.threshold
+                and self.kin_membership(pattern.vector, ident.class_id, gesture.part) >= self.params.threshold
                 and self.map.updates >= self.params.reproduce_after):
             start = gesture.end + 1 + (self.params.episode_lead if gesture.cut else self.params.lead)
-            prototypes = self.prototypes(ident.class_id, start, t, gesture.cut)
+            prototypes = self.prototypes(ident.class_id, start, t, gesture.part)
             self.reproduced += bool(prototypes)
         category = Category(
             t=t, frame=gesture.end, gesture=index, winner=ident.winner, class_id=ident.class_id,
@@ -165,45 +166,48 @@ class MemoryCore:
         )
         return Answer(category, prototypes, pattern)
 
-    def kin_membership(self, x: np.ndarray, class_id: int, cut: bool) -> float:
+    def kin_membership(self, x: np.ndarray, class_id: int, part: str) -> float:
         """The share of ``x``'s k nearest remembered patterns that are of ``class_id`` and
-        ended as it did (by a blank, or cut as an episode of a stretch with none).
+        the same ``part`` (a gesture between blanks, or the onset, an episode or the end of a
+        stretch with no blank).
 
         A stretch that never ends is no gesture of the repertoire, whatever its pattern is
         near: its nearest patterns must be episodes too, before one is answered by their
         motion (without this, the first episodes of a still target, a pattern near nothing,
-        were answered by the motion of the gestures nearest to it). With no episodes
-        remembered, this is the map's own membership."""
+        were answered by the motion of the gestures nearest to it); and an episode that goes
+        on is answered by the episodes that went on, not by a stretch's onset (whose
+        acquisition of the target, averaged in, made a still target's hold drift 1 px a
+        second). With only gestures remembered, this is the map's own membership."""
         classes = self.map.pattern_classes()
         if not len(classes):
             return 0.0
-        same = np.array([m.cut == cut for m in self.motor])
+        same = np.array([m.part == part for m in self.motor])
         d = np.linalg.norm(self.map.patterns - x, axis=1)
         nearest = np.argsort(d, kind="stable")[: self.map.params.k]
         return float(np.mean((classes[nearest] == class_id) & same[nearest]))
 
-    def _keep(self, pattern: Pattern, cut: bool = False) -> None:
-        self.motor.append(Motor(pattern.motor, pattern.motor_scale, pattern.frames, pattern.start, pattern.end, cut))
+    def _keep(self, pattern: Pattern, part: str = "gesture") -> None:
+        self.motor.append(Motor(pattern.motor, pattern.motor_scale, pattern.frames, pattern.start, pattern.end, part))
         self.motor = self.motor[-self.params.som.max_patterns:]
 
     # ---- reproduction ---------------------------------------------------------------
-    def generic_motion(self, class_id: int, cut: bool = False) -> tuple[np.ndarray, int]:
+    def generic_motion(self, class_id: int, part: str = "gesture") -> tuple[np.ndarray, int]:
         """The class's typical motion: (joints, frames + 1) displacement (rad), and its frames.
 
         The mean of the members' normalised trajectories, times their mean amplitude,
-        stretched over their mean duration (the members that ended as ``cut`` says: the
-        gestures, or the episodes of stretches with no blank).
+        stretched over their mean duration (the members that are the same ``part``: the
+        gestures, or the episodes of stretches with no blank, see :meth:`kin_membership`).
         """
-        motors = [m for m in (self.motor[i] for i in self.map.members(class_id)) if m.cut == cut]
+        motors = [m for m in (self.motor[i] for i in self.map.members(class_id)) if m.part == part]
         if not motors:
             raise ValueError(f"class {class_id} has no remembered members")
         shape = np.mean([m.shape * m.scale for m in motors], axis=0)
         frames = int(round(np.mean([m.frames for m in motors])))
         return resample(shape, frames + 1), frames
 
-    def prototypes(self, class_id: int, start: int, t: float, cut: bool = False) -> list[Prototype]:
+    def prototypes(self, class_id: int, start: int, t: float, part: str = "gesture") -> list[Prototype]:
         """One velocity prototype per joint that plays the class's typical motion from frame ``start``."""
-        motion, _ = self.generic_motion(class_id, cut)
+        motion, _ = self.generic_motion(class_id, part)
         # Clipped to what a command can say (the plant clips far tighter, to each joint's speed).
         rates = np.clip(np.diff(motion, axis=1) * self.params.fps, -MAX_COMMAND, MAX_COMMAND)
         return [Prototype(t=t, frame=start, joint=j, class_id=class_id, kind="velocity",
@@ -217,7 +221,7 @@ class MemoryCore:
         meta = {"params": self.params.model_dump(mode="json"), "mode": self.mode, "gestures": self.gestures,
                 "reproduced": self.reproduced, "skipped": self.skipped,
                 "frames": [m.frames for m in self.motor], "scales": [m.scale for m in self.motor],
-                "spans": [[m.start, m.end] for m in self.motor], "cuts": [m.cut for m in self.motor]}
+                "spans": [[m.start, m.end] for m in self.motor], "parts": [m.part for m in self.motor]}
         shapes = np.array([m.shape for m in self.motor]) if self.motor else np.zeros((0, len(self.params.joints), self.spec.detail))
         with atomic_writer(Path(path)) as f:
             np.savez(f, meta=np.array(json.dumps(meta)), shapes=shapes, **self.map.state())
@@ -232,9 +236,9 @@ class MemoryCore:
             raise ValueError(f"saved patterns have {saved.spec().length} values, this memory's have {self.spec.length}")
         self.map.load(state)
         spans = meta.get("spans", [[0, 0]] * len(meta["frames"]))
-        cuts = meta.get("cuts", [False] * len(meta["frames"]))
-        self.motor = [Motor(s, float(sc), int(fr), int(a), int(b), bool(c)) for s, sc, fr, (a, b), c
-                      in zip(state["shapes"], meta["scales"], meta["frames"], spans, cuts, strict=True)]
+        parts = meta.get("parts", ["gesture"] * len(meta["frames"]))
+        self.motor = [Motor(s, float(sc), int(fr), int(a), int(b), str(p)) for s, sc, fr, (a, b), p
+                      in zip(state["shapes"], meta["scales"], meta["frames"], spans, parts, strict=True)]
         self.gestures, self.reproduced, self.skipped = meta["gestures"], meta["reproduced"], meta["skipped"]
 
 

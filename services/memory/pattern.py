@@ -56,6 +56,15 @@ class Gesture:
     samples: list[FrameSample]
     index: int = 0
     cut: bool = False  # ended by the episode length (no blank): the next one starts at the next frame
+    after_cut: bool = False  # began where an episode was cut: the same stretch goes on
+
+    @property
+    def part(self) -> str:
+        """What part of a stretch it is: a whole ``gesture`` (between blanks), the ``onset``
+        episode of a stretch with no blank, an ``episode`` that goes on from one, or the
+        ``end`` of such a stretch (after its last episode, ended by a blank)."""
+        return {(False, False): "gesture", (True, False): "onset", (True, True): "episode",
+                (False, True): "end"}[(self.cut, self.after_cut)]
 
     @property
     def start(self) -> int:
@@ -85,7 +94,8 @@ class Segmenter:
         self.min_blank, self.min_frames, self.window, self.episode = min_blank, min_frames, window, episode
         self._open: list[FrameSample] = []
         self._blank = 0
-        self._going_on = False  # the open stretch goes on from an episode just cut
+        self._going_on = False  # the stretch goes on from an episode just cut
+        self._open_after_cut = False  # the open part began that way
         self.count = 0  # gestures handed out
         self.discarded = 0  # too short to be a gesture
 
@@ -102,11 +112,13 @@ class Segmenter:
         enough, or an episode when a stretch without one is ``window`` frames long (or, if
         it goes on from one, ``episode`` frames)."""
         if sample.seen:
+            if not self._open:
+                self._open_after_cut = self._going_on
             self._open.append(sample)
             self._blank = 0
             if len(self._open) >= self._length():
                 samples, self._open, self._going_on = self._open, [], True
-                gesture = Gesture(samples, self.count, cut=True)
+                gesture = Gesture(samples, self.count, cut=True, after_cut=self._open_after_cut)
                 self.count += 1
                 return gesture
             return None
@@ -124,7 +136,7 @@ class Segmenter:
         if samples[-1].frame - samples[0].frame + 1 < self.min_frames:
             self.discarded += 1
             return None
-        gesture = Gesture(samples, self.count)
+        gesture = Gesture(samples, self.count, after_cut=self._open_after_cut)
         self.count += 1
         return gesture
 

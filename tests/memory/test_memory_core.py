@@ -240,6 +240,6 @@ def test_an_episode_answers_only_to_episodes():
     assert episode.pattern.frames == 120 and gesture.pattern.frames == 75
     known = core.map.identify(episode.pattern.vector)
     assert known.class_id == gesture.category.class_id and known.membership >= 0.8  # the map's own vote
-    assert core.kin_membership(episode.pattern.vector, known.class_id, cut=True) == 0.0
+    assert episode.pattern is not None and core.kin_membership(episode.pattern.vector, known.class_id, "onset") == 0.0
     assert not episode.prototypes and not episode.category.reproduce
     assert gesture.prototypes and gesture.category.reproduce

@@ -94,9 +94,10 @@ def test_a_stretch_that_never_blanks_is_cut_into_episodes_each_announced_the_fra
             found.append(g)
     # the first episode after `window` frames, the next every `episode` while the stretch goes on
     # (a dropout does not end it, and counts in its length), and after a blank, `window` again
-    assert [(g.start, g.end, g.cut) for g in found] == [
-        (5, 104, True), (105, 134, True), (135, 164, True), (165, 174, False),
-        (181, 280, True), (281, 300, False)]
+    assert [(g.start, g.end, g.part) for g in found] == [
+        (5, 104, "onset"), (105, 134, "episode"), (135, 164, "episode"), (165, 174, "end"),
+        (181, 280, "onset"), (281, 300, "end")]
+    assert [g.cut for g in found] == [True, True, True, False, True, False]
     # the frame that ends each (its last, or its blank's fourth) was announced, and only those
     assert [k for k, a in enumerate(announced) if a] == [104, 134, 164, 174 + 4, 280, 300 + 4]
 
