@@ -3,7 +3,11 @@
 A gesture is found by the blank periods around it: it starts at the first frame on
 which vision sees the target and ends at the last one before ``min_blank`` frames in a
 row with nothing seen (shorter dropouts stay inside the gesture). Nobody tells the
-memory where a gesture starts; the stimulus's label never reaches it.
+memory where a gesture starts; the stimulus's label never reaches it. A stimulus that
+never blanks (a target held in view for minutes) is cut into *episodes*, each handed out
+like a gesture (``Gesture.cut``): the first after ``window`` frames (longer than any
+gesture), the next every ``episode`` frames while the stretch goes on, so that what the
+head does over a long stretch is remembered and recognised like any behaviour, and soon.
 
 The pattern of a gesture: each joint's motor command, as a displacement from the
 gesture's start (a position command minus the first one; a velocity command
@@ -51,6 +55,16 @@ class Gesture:
 
     samples: list[FrameSample]
     index: int = 0
+    cut: bool = False  # ended by the episode length (no blank): the next one starts at the next frame
+    after_cut: bool = False  # began where an episode was cut: the same stretch goes on
+
+    @property
+    def part(self) -> str:
+        """What part of a stretch it is: a whole ``gesture`` (between blanks), the ``onset``
+        episode of a stretch with no blank, an ``episode`` that goes on from one, or the
+        ``end`` of such a stretch (after its last episode, ended by a blank)."""
+        return {(False, False): "gesture", (True, False): "onset", (True, True): "episode",
+                (False, True): "end"}[(self.cut, self.after_cut)]
 
     @property
     def start(self) -> int:
@@ -73,31 +87,46 @@ class Gesture:
 class Segmenter:
     """Cuts the frame stream into gestures at blank periods (no target seen)."""
 
-    def __init__(self, min_blank: int = 4, min_frames: int = 10, max_frames: int = 1800) -> None:
-        if min_blank < 1 or min_frames < 2:
-            raise ValueError(f"min_blank must be ≥ 1 and min_frames ≥ 2, got {min_blank}, {min_frames}")
-        self.min_blank, self.min_frames, self.max_frames = min_blank, min_frames, max_frames
+    def __init__(self, min_blank: int = 4, min_frames: int = 10, window: int = 120, episode: int = 30) -> None:
+        if min_blank < 1 or min_frames < 2 or not min_frames <= episode <= window:
+            raise ValueError(f"min_blank must be ≥ 1, min_frames ≥ 2 and min_frames ≤ episode ≤ window, "
+                             f"got {min_blank}, {min_frames}, {episode}, {window}")
+        self.min_blank, self.min_frames, self.window, self.episode = min_blank, min_frames, window, episode
         self._open: list[FrameSample] = []
         self._blank = 0
+        self._going_on = False  # the stretch goes on from an episode just cut
+        self._open_after_cut = False  # the open part began that way
         self.count = 0  # gestures handed out
-        self.discarded = 0  # too short, or too long to be a gesture
+        self.discarded = 0  # too short to be a gesture
+
+    def _length(self) -> int:
+        return self.episode if self._going_on else self.window
 
     def closes_next(self) -> bool:
-        """Whether the next frame, if nothing is seen on it, ends a gesture."""
-        return bool(self._open) and self._blank == self.min_blank - 1
+        """Whether the next frame may end a gesture: if nothing is seen on it (its blank
+        period is then long enough), or if it is seen (an episode is then long enough)."""
+        return (bool(self._open) and self._blank == self.min_blank - 1) or len(self._open) == self._length() - 1
 
     def add(self, sample: FrameSample) -> Gesture | None:
-        """Feed one frame (in frame order); returns a gesture when its blank period is long enough."""
+        """Feed one frame (in frame order); returns a gesture when its blank period is long
+        enough, or an episode when a stretch without one is ``window`` frames long (or, if
+        it goes on from one, ``episode`` frames)."""
         if sample.seen:
+            if not self._open:
+                self._open_after_cut = self._going_on
             self._open.append(sample)
             self._blank = 0
-            if len(self._open) > self.max_frames:  # a stimulus that never blanks is no gesture
-                self._open.clear()
-                self.discarded += 1
-            return None
-        if not self._open:
+            if len(self._open) >= self._length():
+                samples, self._open, self._going_on = self._open, [], True
+                gesture = Gesture(samples, self.count, cut=True, after_cut=self._open_after_cut)
+                self.count += 1
+                return gesture
             return None
         self._blank += 1
+        if self._blank >= self.min_blank:
+            self._going_on = False  # a blank long enough: what comes next is a new stretch
+        if not self._open:
+            return None
         if self._blank < self.min_blank:
             self._open.append(sample)  # a dropout inside the gesture, for now
             return None
@@ -107,7 +136,7 @@ class Segmenter:
         if samples[-1].frame - samples[0].frame + 1 < self.min_frames:
             self.discarded += 1
             return None
-        gesture = Gesture(samples, self.count)
+        gesture = Gesture(samples, self.count, after_cut=self._open_after_cut)
         self.count += 1
         return gesture
 
@@ -122,7 +151,7 @@ class PatternSpec:
     stride: int = 1
     per: Literal["group", "sequence"] = "group"
     motor_floor: float = 1e-3  # rad: a displacement below this is noise, not motion
-    flow_floor: float = 5.0  # px/s
+    flow_floor: float = 10.0  # px/s: a still target's flow (vision's noise) peaks at 7.3 over an episode
     detail: int = 32  # samples kept of the motor trajectories, for the prototype
 
     @property
@@ -152,6 +181,8 @@ def displacement(values: np.ndarray, kinds: list[str], dt: np.ndarray) -> np.nda
     """
     values = np.asarray(values, float)
     moving = [k for k in kinds if k != "hold"]
+    if len(set(moving)) > 1:
+        return _mixed_displacement(values, kinds, dt)
     if moving and moving[0] == "velocity":
         rates = np.where(np.array(kinds) == "hold", 0.0, values)
         out = np.concatenate([[0.0], np.cumsum(rates[:-1] * dt)])
@@ -165,6 +196,22 @@ def displacement(values: np.ndarray, kinds: list[str], dt: np.ndarray) -> np.nda
             last = held[i]
     moved: np.ndarray = held - held[0]
     return moved
+
+
+def _mixed_displacement(values: np.ndarray, kinds: list[str], dt: np.ndarray) -> np.ndarray:
+    """Position and velocity commands in one sequence (a joint that took up a memory
+    prototype, or gave one up): angles where it sent angles, rates integrated between."""
+    first = next(k for k in kinds if k != "hold")
+    angle = next(v for v, k in zip(values, kinds, strict=True) if k != "hold") if first == "position" else 0.0
+    out = np.empty(len(values))
+    for i, (v, k) in enumerate(zip(values, kinds, strict=True)):
+        if k == "position":
+            angle = float(v)
+        elif i > 0 and kinds[i - 1] == "velocity":
+            angle += float(values[i - 1] * dt[i - 1])
+        out[i] = angle
+    out -= out[0]
+    return out
 
 
 def resample(sequence: np.ndarray, n: int) -> np.ndarray:

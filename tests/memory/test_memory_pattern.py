@@ -85,3 +85,38 @@ def test_pattern_is_fixed_length_and_removes_amplitude_and_duration():
 def test_contaminated_gesture_is_flagged():
     s = FrameSample(0, 0.0, True, {}, {}, (0.0,) * 4, playback=True)
     assert Gesture([s]).contaminated
+
+
+def test_a_stretch_that_never_blanks_is_cut_into_episodes_each_announced_the_frame_before():
+    def sample(k: int, seen: bool) -> FrameSample:
+        return FrameSample(k, k / 30, seen, {"tilt": 0.0}, {"tilt": "position"}, (0.0,) * 4)
+
+    # a stretch of 170 frames (a 2-frame dropout in it), a blank, a stretch of 120
+    seen = [False] * 5 + [True] * 140 + [False] * 2 + [True] * 28 + [False] * 6 + [True] * 120 + [False] * 6
+    seg = Segmenter(min_blank=4, min_frames=10, window=100, episode=30)
+    found, announced = [], []
+    for k, s in enumerate(seen):
+        announced.append(seg.closes_next())
+        g = seg.add(sample(k, s))
+        if g is not None:
+            found.append(g)
+    # the first episode after `window` frames, the next every `episode` while the stretch goes on
+    # (a dropout does not end it, and counts in its length), and after a blank, `window` again
+    assert [(g.start, g.end, g.part) for g in found] == [
+        (5, 104, "onset"), (105, 134, "episode"), (135, 164, "episode"), (165, 174, "end"),
+        (181, 280, "onset"), (281, 300, "end")]
+    assert [g.cut for g in found] == [True, True, True, False, True, False]
+    # the frame that ends each (its last, or its blank's fourth) was announced, and only those
+    assert [k for k, a in enumerate(announced) if a] == [104, 134, 164, 174 + 4, 280, 300 + 4]
+
+
+def test_displacement_of_a_joint_that_switches_between_position_and_velocity():
+    dt = np.full(5, 0.1)
+    # angles, then rates (a prototype took the joint), then angles again
+    np.testing.assert_allclose(
+        displacement(np.array([1.0, 1.1, 2.0, -1.0, 0.0, 1.3]),
+                     ["position", "position", "velocity", "velocity", "velocity", "position"], dt),
+        [0.0, 0.1, 0.1, 0.3, 0.2, 0.3])
+    # the same numbers as before for sequences of one kind
+    kinds = ["hold", "velocity", "hold", "velocity"]
+    np.testing.assert_allclose(displacement(np.array([0.0, 2.0, 9.0, 1.0]), kinds, dt[:3]), [0.0, 0.0, 0.2, 0.2])
