@@ -21,7 +21,9 @@ The recording is named by ``ESCHER_REPLAY`` (a path to an MCAP file holding
 
 from __future__ import annotations
 
+import base64
 import bisect
+import json
 import math
 import os
 from pathlib import Path
@@ -29,7 +31,6 @@ from pathlib import Path
 import numpy as np
 
 from escher.errors import ConfigError
-from escher.schemas.codec import decode
 from escher.schemas.messages import EYES, JOINTS, Frame, GroundTruth, JointReading
 from escher.services.optics.description import HeadDescription
 from escher.services.optics.kinematics import HeadConfig, JointLimits
@@ -41,26 +42,45 @@ ENV = "ESCHER_REPLAY"
 
 
 def recorded_images(path: Path) -> dict[str, tuple[list[float], list[np.ndarray]]]:
-    """Each eye's recorded camera images, as (times from the first image, mono8 images)."""
-    from escher.services.recorder.read import Report, read_messages
+    """Each eye's recorded camera images, as (times from the first image, mono8 images).
 
-    report = Report(path)
-    frames: dict[str, list[Frame]] = {eye: [] for eye in EYES}
-    for rec in read_messages(path, report, keys=["**/plant/camera/*"]):
-        frame = decode(rec.payload, Frame)
-        if frame.encoding != "mono8":
-            raise ConfigError(f"{path}: {rec.key} is {frame.encoding}; a replayed head needs mono8 images")
-        frames[frame.eye].append(frame)
+    Read with the mcap package itself: the recorder writes a frame as a ``foxglove.RawImage``
+    on ``.../plant/camera/<eye>`` and its header (an ``escher.Frame``, with the time) on
+    ``.../header``, both with one sequence number."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    images: dict[tuple[str, int], bytes] = {}
+    headers: dict[tuple[str, int], bytes] = {}
+    try:
+        with path.open("rb") as f:
+            for _, channel, message in make_reader(f).iter_messages():
+                for which in EYES:
+                    if channel.topic.endswith(f"/plant/camera/{which}"):
+                        images[(which, message.sequence)] = message.data
+                    elif channel.topic.endswith(f"/plant/camera/{which}/header"):
+                        headers[(which, message.sequence)] = message.data
+    except (McapError, EOFError, ValueError, OSError) as exc:
+        raise ConfigError(f"{path}: not a readable MCAP recording ({exc})") from None
+    frames: dict[str, list[tuple[float, np.ndarray]]] = {e: [] for e in EYES}
+    for (side, number), data in images.items():
+        if (side, number) not in headers:
+            continue
+        frame = Frame.model_validate_json(headers[(side, number)])
+        raw = json.loads(data)
+        if raw.get("encoding") != "mono8":
+            raise ConfigError(f"{path}: the {side} camera is {raw.get('encoding')}; a replayed head needs mono8")
+        pixels = np.frombuffer(base64.b64decode(raw["data"]), np.uint8)
+        frames[side].append((frame.t, pixels.reshape(raw["height"], raw["step"])[:, : raw["width"]].copy()))
     missing = [eye for eye in EYES if not frames[eye]]
     if missing:
-        raise ConfigError(f"{path}: no plant/camera images for the {' and '.join(missing)} eye "
-                          f"({report.summary()}); record plant/camera/* to replay it")
-    t0 = min(f[0].t for f in frames.values())
+        raise ConfigError(f"{path}: no plant/camera images for the {' and '.join(missing)} eye; "
+                          f"record plant/camera/* to replay it")
+    t0 = min(shots[0][0] for shots in frames.values())
     out: dict[str, tuple[list[float], list[np.ndarray]]] = {}
-    for eye, seq in frames.items():
-        seq.sort(key=lambda f: f.t)
-        images = [np.frombuffer(f.data, np.uint8).reshape(f.height, f.step)[:, : f.width].copy() for f in seq]
-        out[eye] = ([f.t - t0 for f in seq], images)
+    for eye, shots in frames.items():
+        shots.sort(key=lambda item: item[0])
+        out[eye] = ([t - t0 for t, _ in shots], [image for _, image in shots])
     return out
 
 

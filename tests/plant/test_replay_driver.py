@@ -74,11 +74,24 @@ def test_joints_are_speed_limited_servos_held_by_the_watchdog():
     assert driver.truth(20) is None  # the recorded scene does not answer this head
 
 
-def test_a_recording_without_camera_images_is_one_clear_error(tmp_path):
-    bare = tmp_path / "bare.mcap"
-    bare.write_bytes(b"\x89MCAP0\r\n")  # the magic, and nothing after it
-    with pytest.raises(ConfigError, match="no plant/camera images"):
+def test_a_recording_without_camera_images_or_no_recording_is_one_clear_error(tmp_path):
+    from escher.schemas.codec import encode
+    from escher.schemas.messages import Clock
+    from escher.services.recorder.mcapio import McapFile, entries_for, to_ns
+
+    bare = tmp_path / "bare.mcap"  # a complete recording, of the clock only
+    out = McapFile(bare, chunk_size=1 << 16, metadata={})
+    for k in range(3):
+        clock = Clock(t=k / 30, frame=k, clock="lockstep", period=1 / 30, wall=0.0)
+        payload = encode(clock)
+        out.write(entries_for("escher/h/clock", clock, payload, to_ns(k / 30)), to_ns(k / 30))
+    out.close()
+    with pytest.raises(ConfigError, match="no plant/camera images for the left and right eye"):
         ReplayDriver(bare)
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"\x89MCAP0\r\n")  # the magic, and nothing after it
+    with pytest.raises(ConfigError, match="not a readable MCAP recording"):
+        ReplayDriver(garbage)
 
 
 def test_the_plant_runs_on_it_and_check_driver_says_it_conforms():
