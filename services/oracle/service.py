@@ -25,24 +25,30 @@ Model: ESCHeR's lens and head, or those of the head description ``--head-file`` 
 from __future__ import annotations
 
 import argparse
+from typing import Literal
 
-from escher.argtypes import positive_float
+from pydantic import Field, ValidationError
+
 from escher.errors import ConfigError
 from escher.lockstep import FrameAssembler, declare_participant
 from escher.node import Node
+from escher.params import Params, add_flags, changed, from_flags
 from escher.schemas import keys
 from escher.schemas.messages import (
     EYES,
     JOINTS,
     GroundTruth,
     JointCommand,
+    JointName,
     JointState,
     TargetObservation,
 )
 from escher.services.optics.description import HeadDescription, load_head
 from escher.services.oracle.gaze import OracleGaze
 
-from .predict import PREDICTORS, TargetPredictor
+from .predict import DEFAULT_FRAMES, PREDICTORS, TargetPredictor
+
+Predictor = Literal["none", "velocity", "acceleration"]  # the keys of PREDICTORS
 
 
 class OracleJoint:
@@ -103,56 +109,55 @@ class OracleJoint:
                             value=solution[self.joint], mode="oracle")
 
 
+class OracleParams(Params):
+    """The oracle's parameters, fixed at start (its flags): nothing is settable at run
+    time and it has no modes, so a config set is refused by the model."""
+
+    joint: JointName
+    input: Literal["vision", "truth"] = Field(
+        "vision", description="target pixels from vision or from the plant's ground truth")
+    pan_share: float = Field(0.5, ge=0, le=1, description="share of the horizontal gaze shift taken by pan")
+    predict: Predictor = Field(
+        "none", description="aim at the target as seen (none) or as predicted over the loop delay by a "
+                            "constant-velocity (velocity) or constant-acceleration (acceleration) fit")
+    predict_frames: int | None = Field(
+        None, ge=2, json_schema_extra={"unit": "frames"},
+        description=f"frames of history the fit uses (>= 2 for velocity, >= 3 for acceleration; when not "
+                    f"given {DEFAULT_FRAMES['velocity']} and {DEFAULT_FRAMES['acceleration']})")
+    predict_lead: float = Field(
+        2.0, ge=0, lt=1e6, json_schema_extra={"unit": "frames"},
+        description="frames ahead of the answered frame to aim at (a command's effect first shows 2 "
+                    "frames ahead)")
+    predict_jump: float = Field(
+        0.1, gt=0, json_schema_extra={"metavar": "METRES"},
+        description="start the history over when the target lands this far (m) from its prediction")
+
+
+# OracleParams fields with a flag of their own (the joint's is --joint, required).
+FLAGS = ("input", "pan_share", "predict", "predict_frames", "predict_lead", "predict_jump")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--joint", required=True, choices=JOINTS)
-    parser.add_argument("--input", choices=["vision", "truth"], default="vision",
-                        help="target pixels from vision (default) or from the plant's ground truth")
     parser.add_argument("--head-file", metavar="FILE",
                         help="head description of the exact model (YAML or JSON; see deploy/heads/): "
                              "the plant's; default: ESCHeR's")
-    parser.add_argument("--pan-share", type=float, default=0.5,
-                        help="share of the horizontal gaze shift taken by pan (0..1)")
-    parser.add_argument("--predict", choices=list(PREDICTORS), default="none",
-                        help="aim at the target as seen (none, default) or as predicted over the "
-                             "loop delay by a constant-velocity (velocity) or constant-acceleration "
-                             "(acceleration) fit")
-    parser.add_argument("--predict-frames", type=_history_frames, default=None,
-                        help="frames of history the fit uses (>= 2 for velocity, >= 3 for "
-                             "acceleration; default 3 and 5)")
-    parser.add_argument("--predict-lead", type=_lead_frames, default=2.0,
-                        help="frames ahead of the answered frame to aim at (default 2: the frame "
-                             "that first shows the command's effect)")
-    parser.add_argument("--predict-jump", type=positive_float, default=0.1, metavar="METRES",
-                        help="start the history over when the target lands this far from its "
-                             "prediction (default 0.1 m)")
+    add_flags(parser, OracleParams, FLAGS)
 
 
-def _history_frames(text: str) -> int:
+def params_from_args(args: argparse.Namespace) -> OracleParams:
     try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"expected an integer number of frames >= 2, got {text!r}")
-    return value
-
-
-def _lead_frames(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not 0.0 <= value < 1e6:
-        raise argparse.ArgumentTypeError(f"expected a number of frames >= 0, got {text!r}")
-    return value
+        return OracleParams.model_validate({"joint": args.joint, **from_flags(args, FLAGS)})
+    except ValidationError as exc:
+        raise ConfigError("; ".join(e["msg"].removeprefix("Value error, ") for e in exc.errors())) from None
 
 
 def core_from_args(args: argparse.Namespace) -> OracleJoint:
     """The core the flags describe; ConfigError (one line) for a combination they refuse."""
     head = load_head(args.head_file) if args.head_file else None
+    p = params_from_args(args)
     try:
-        return OracleJoint(args.joint, args.pan_share, args.predict, args.predict_frames,
-                           args.predict_lead, args.predict_jump, head)
+        return OracleJoint(p.joint, p.pan_share, p.predict, p.predict_frames, p.predict_lead, p.predict_jump, head)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
 
@@ -163,22 +168,26 @@ def check_arguments(args: argparse.Namespace) -> None:
 
 
 def run(node: Node, args: argparse.Namespace) -> int:
+    params = params_from_args(args)
     core = core_from_args(args)
-    out = node.publisher(keys.command(args.joint), JointCommand)
+    out = node.publisher(keys.command(params.joint), JointCommand)
 
     def send(cmd: JointCommand | None) -> None:
         if cmd is not None:
             out.put(cmd)
 
-    if args.input == "truth":
+    if params.input == "truth":
         node.subscribe(keys.TRUTH, GroundTruth, lambda m: send(core.on_truth(m)))
     else:
         node.subscribe(keys.JOINTS, JointState, lambda m: send(core.on_joints(m)))
         for eye in EYES:
             node.subscribe(keys.target(eye), TargetObservation, lambda m: send(core.on_observation(m)))
-    node.serve_config(lambda: ("oracle", {"input": args.input, "pan_share": core.gaze.pan_share,
-                                          **_predict_config(core)}), _refuse)
-    declare_participant(node, args.joint)
+    def refuse(mode: str | None, changes: dict) -> None:
+        changed(params, mode, changes, "the oracle")  # (nothing is settable: always refused)
+
+    node.serve_config(lambda: ("oracle", {"input": params.input, "pan_share": core.gaze.pan_share,
+                                          **_predict_config(core)}), refuse)
+    declare_participant(node, params.joint)
     node.ready()
     node.spin()
     return 0
@@ -191,6 +200,3 @@ def _predict_config(core: OracleJoint) -> dict:
     return {"predict": core.predict, "predict_frames": p.frames, "predict_lead": p.lead,
             "predict_jump_m": p.jump_m, "predict_resets": p.resets}
 
-
-def _refuse(mode: str | None, params: dict) -> None:
-    raise ValueError("the oracle's settings are fixed at start (its flags)")

@@ -22,9 +22,11 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
-from escher.argtypes import positive_float, positive_int
+from pydantic import Field
+
 from escher.errors import ConfigError, EscherError
 from escher.node import Node
+from escher.params import Params, add_flags, changed, from_flags
 
 from .core import DEFAULT_CHUNK, DEFAULT_FILE_BYTES, DEFAULT_TOTAL_BYTES, RETRY_S, Recorder, RecorderSettings
 
@@ -53,6 +55,45 @@ def default_output() -> Path:
     return Path("recordings") / datetime.now().strftime("escher_%Y%m%d_%H%M%S.mcap")
 
 
+class RecorderParams(Params):
+    """The recorder's parameters, fixed at start (its flags): nothing is settable at run
+    time and it has no modes, so a config set is refused by the model."""
+
+    max_bytes: int | None = Field(
+        None, gt=0, json_schema_extra={"metavar": "N"},
+        description="rotate after a file reaches N bytes, files numbered from _000 (when not given, a file "
+                    f"is still closed at {DEFAULT_FILE_BYTES} bytes, {DEFAULT_FILE_BYTES // 2**20} MiB, and "
+                    "the next is <stem>_001.mcap)")
+    max_total_bytes: int = Field(
+        DEFAULT_TOTAL_BYTES, gt=0, json_schema_extra={"metavar": "N"},
+        description="keep the recording's files within N bytes together, deleting the oldest")
+    max_seconds: float | None = Field(
+        None, gt=0, json_schema_extra={"metavar": "S"},
+        description="rotate after a file spans S seconds of recorded (message) time")
+    chunk_size: int = Field(DEFAULT_CHUNK, gt=0, description="uncompressed bytes per MCAP chunk")
+    flush_interval: float = Field(
+        1.0, json_schema_extra={"metavar": "S"},
+        description="close the open chunk every S wall seconds (0: only when full)")
+    epoch: float | None = Field(
+        None, description="log-time epoch, Unix s (when not given: the wall clock at the first message "
+                          "minus its t)")
+    image_every: int = Field(1, gt=0, json_schema_extra={"metavar": "N"},
+                             description="keep only camera frames whose index is a multiple of N")
+    history: bool = Field(
+        True, description="first take what publishers keep of the recent past (their last samples, not "
+                          "camera frames), so a restarted recorder recovers what was published while it was "
+                          "down; what its previous file holds is not written twice")
+    duration: float | None = Field(None, gt=0, json_schema_extra={"metavar": "S"},
+                                   description="stop after S wall seconds")
+    count: int | None = Field(None, gt=0, json_schema_extra={"metavar": "N"},
+                              description="stop after N recorded messages")
+    name: str = Field("recorder", description="service name")
+
+
+# The RecorderParams with a flag each (the output and the keys take paths and lists).
+FLAGS = tuple(RecorderParams.model_fields)
+
+
 def add_arguments(parser: argparse.ArgumentParser, *, keys_flag: bool = True) -> None:
     parser.add_argument("-o", "--output", type=Path,
                         help="output file (default recordings/escher_<date>_<time>.mcap); with "
@@ -60,31 +101,7 @@ def add_arguments(parser: argparse.ArgumentParser, *, keys_flag: bool = True) ->
     if keys_flag:
         parser.add_argument("--keys", nargs="+", metavar="KEYEXPR", default=None,
                             help="absolute key expressions to record (default escher/**)")
-    parser.add_argument("--max-bytes", type=positive_int,
-                        help="rotate after a file reaches N bytes, files numbered from _000 (default: "
-                             f"without rotation a file is still closed at {DEFAULT_FILE_BYTES} bytes, "
-                             f"{DEFAULT_FILE_BYTES // 2**20} MiB, and the next is <stem>_001.mcap)")
-    parser.add_argument("--max-total-bytes", type=positive_int, default=DEFAULT_TOTAL_BYTES, metavar="N",
-                        help="keep the recording's files within N bytes together, deleting the oldest "
-                             f"(default {DEFAULT_TOTAL_BYTES}, {DEFAULT_TOTAL_BYTES // 2**30} GiB)")
-    parser.add_argument("--max-seconds", type=positive_float,
-                        help="rotate after a file spans S seconds of recorded (message) time")
-    parser.add_argument("--chunk-size", type=positive_int, default=DEFAULT_CHUNK,
-                        help=f"uncompressed bytes per MCAP chunk (default {DEFAULT_CHUNK})")
-    parser.add_argument("--flush-interval", type=float, default=1.0,
-                        help="close the open chunk every S wall seconds (0: only when full; default 1)")
-    parser.add_argument("--epoch", type=float,
-                        help="log-time epoch, Unix s (default: wall clock at the first message minus its t)")
-    parser.add_argument("--image-every", type=positive_int, default=1, metavar="N",
-                        help="keep only camera frames whose index is a multiple of N (default 1: all)")
-    parser.add_argument("--history", action=argparse.BooleanOptionalAction, default=True,
-                        help="first take what publishers keep of the recent past (their last "
-                             "samples, not camera frames), so a restarted recorder recovers what was "
-                             "published while it was down; what its previous file holds is not "
-                             "written twice (default on)")
-    parser.add_argument("--duration", type=positive_float, help="stop after S wall seconds")
-    parser.add_argument("--count", type=positive_int, help="stop after N recorded messages")
-    parser.add_argument("--name", default="recorder", help="service name (default recorder)")
+    add_flags(parser, RecorderParams, FLAGS, defaults=True)
 
 
 def settings_from_args(args: argparse.Namespace) -> RecorderSettings:
@@ -181,8 +198,10 @@ def run(node: Node, args: argparse.Namespace) -> int:
             "files": len(recorder.files), "file": str(recorder.current or ""),
         }
 
-    def set_config(mode, params):
-        raise ValueError("the recorder's settings are fixed at start (its flags)")
+    params = RecorderParams.model_validate(from_flags(args, FLAGS))
+
+    def set_config(mode: str | None, changes: dict) -> None:
+        changed(params, mode, changes, "the recorder")  # (nothing is settable: always refused)
 
     # Not named ``handles``: the loop below must not rebind ``handle``, which the posts
     # still queued at stop call.
