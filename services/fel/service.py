@@ -20,7 +20,7 @@ from escher.argtypes import positive_seconds
 from escher.errors import ConfigError
 from escher.lockstep import declare_participant
 from escher.node import Node
-from escher.params import add_flags, from_flags
+from escher.params import add_flags, from_flags, updated
 from escher.schemas import keys
 from escher.schemas.messages import (
     JOINTS,
@@ -34,7 +34,7 @@ from escher.schemas.messages import (
 )
 from escher.spec import state_dir
 
-from .core import MODES, CheckpointError, FelController, FelParams, Step
+from .core import MODES, SETTABLE, CheckpointError, FelController, FelParams, Step
 from .signals import FrameGather
 from .spec import SPEC
 
@@ -112,12 +112,12 @@ def run(node: Node, args: argparse.Namespace) -> int:
         diagnostics.put(_diagnostics(args.joint, inp.t, step, controller))
 
     def set_config(mode: str | None, params: dict) -> None:
-        if mode is not None and mode not in MODES:
-            raise ValueError(f"unknown mode {mode!r}; expected one of {list(MODES)}")
-        if params:
-            controller.update_params(params)
+        # Each checked once, before anything changes: the parameters against the model and
+        # what is settable, the mode by the controller.
+        new = updated(controller.params, params, SETTABLE)
         if mode is not None:
             controller.set_mode(mode)
+        controller.params = new
 
     node.subscribe(keys.JOINTS, JointState, lambda m: answer(gather.add_state(m)))
     for eye in gather.eyes:

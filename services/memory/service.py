@@ -29,11 +29,15 @@ on shutdown, and restored on start (delete the file to start from scratch).
 from __future__ import annotations
 
 import argparse
+from copy import copy
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Literal
+
+from pydantic import Field
 
 from escher.lockstep import MEMORY, declare_participant
 from escher.node import Node
+from escher.params import Params, add_flags, from_flags, updated
 from escher.schemas import keys
 from escher.schemas.messages import (
     EYES,
@@ -46,33 +50,52 @@ from escher.schemas.messages import (
 )
 from escher.spec import state_dir
 
-from .core import MODES, MemoryCore, MemoryParams
+from .core import MODES, SETTABLE, MemoryCore, MemoryParams
 from .pattern import FrameSample
 from .som import SomParams
 from .spec import SPEC
 
+MemoryMode = Literal["learn", "recall", "full"]  # the core's MODES (a test holds them equal)
+
+
+class MemoryFlags(Params):
+    """The memory's flags, their defaults and bounds the core's own (:class:`MemoryParams`,
+    :class:`SomParams`). Its modes are the core's; at run time it may change the core's
+    settable parameters (:data:`SETTABLE`), checked by :func:`escher.params.updated`."""
+
+    modes: ClassVar[tuple[str, ...]] = MODES
+    settable: ClassVar[tuple[str, ...]] = SETTABLE
+
+    mode: MemoryMode = Field("full", description="learn: train only; recall: read-only map, reproduce; "
+                                                 "full: both")
+    rows: int = copy(SomParams.model_fields["rows"])
+    cols: int = copy(SomParams.model_fields["cols"])
+    stride: int = copy(MemoryParams.model_fields["stride"])
+    lead: int = copy(MemoryParams.model_fields["lead"])
+    threshold: float = copy(MemoryParams.model_fields["threshold"])
+    reproduce_after: int = copy(MemoryParams.model_fields["reproduce_after"])
+    flow: bool = Field(MemoryParams.model_fields["flow"].default,
+                       description="the eyes' target flow in the pattern (--no-flow: motor commands only)")
+    seed: int = copy(SomParams.model_fields["seed"])
+
+
+FLAGS = ("mode", "rows", "cols", "stride", "lead", "threshold", "reproduce_after", "flow", "seed")
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--mode", choices=MODES, default="full",
-                        help="learn: train only; recall: read-only map, reproduce; full: both")
+    add_flags(parser, MemoryFlags, FLAGS[:1], defaults=True)
     parser.add_argument("--joints", nargs="+", choices=JOINTS, default=list(JOINTS),
                         help="joints whose commands make up the pattern (each must have a controller)")
-    parser.add_argument("--rows", type=int, default=8)
-    parser.add_argument("--cols", type=int, default=8)
-    parser.add_argument("--stride", type=int, default=1, help="record every n-th frame (paper: 3 is enough)")
-    parser.add_argument("--lead", type=int, default=12, help="frames from a gesture's end to its prototype")
-    parser.add_argument("--threshold", type=float, default=0.8, help="membership that triggers reproduction")
-    parser.add_argument("--reproduce-after", type=int, default=0, help="gestures learned before reproducing")
-    parser.add_argument("--no-flow", action="store_true", help="motor commands only in the pattern")
-    parser.add_argument("--seed", type=int, default=0)
+    add_flags(parser, MemoryFlags, FLAGS[1:], defaults=True)
     parser.add_argument("--state", metavar="FILE",
                         help="map file (default .escher/memory/<head>/memory.npz; 'none' disables)")
 
 
 def params_from_args(args: argparse.Namespace) -> MemoryParams:
-    return MemoryParams(joints=tuple(args.joints), flow=not args.no_flow, stride=args.stride, lead=args.lead,
-                        threshold=args.threshold, reproduce_after=args.reproduce_after,
-                        som=SomParams(rows=args.rows, cols=args.cols, seed=args.seed))
+    f = MemoryFlags.model_validate(from_flags(args, FLAGS))
+    return MemoryParams(joints=tuple(args.joints), flow=f.flow, stride=f.stride, lead=f.lead,
+                        threshold=f.threshold, reproduce_after=f.reproduce_after,
+                        som=SomParams(rows=f.rows, cols=f.cols, seed=f.seed))
 
 
 def state_path(args: argparse.Namespace, head: str) -> Path | None:
@@ -218,13 +241,13 @@ def run(node: Node, args: argparse.Namespace) -> int:
                            "frame_restarts": assembler.restarts, "frame_jumps": assembler.jumps,
                            "parts_out_of_window": assembler.out_of_window}
 
-    def set_config(mode: str | None, params: dict) -> None:
-        if mode is not None:
-            core._check_mode(mode)
-        if params:
-            core.update_params(params)
+    def set_config(mode: str | None, changes: dict) -> None:
+        # Each checked once, before anything changes: the parameters against the model and
+        # what is settable, the mode by the core.
+        new = updated(core.params, changes, MemoryFlags.settable)
         if mode is not None:
             core.set_mode(mode)
+        core.params = new
 
     for eye in EYES:
         node.subscribe(keys.target(eye), TargetObservation, lambda m: on_part(m.frame, m.eye, m))

@@ -19,14 +19,17 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from copy import copy
 from pathlib import Path
-from typing import cast
+from typing import Literal, cast
 
 import cv2
+from pydantic import Field
 
 from escher.errors import ConfigError
 from escher.lockstep import MEMORY, Barrier
 from escher.node import Node, Publisher
+from escher.params import Params, add_flags, changed, from_flags
 from escher.schemas import keys
 from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState, MemoryAnswer
 from escher.services.optics.description import HeadDescription, load_head, resolve_head
@@ -34,40 +37,56 @@ from escher.services.optics.kinematics import HeadConfig
 from escher.spec import load_object
 
 from .check_driver import check_driver
-from .core import Capture, PlantCore, PlantSettings
+from .core import Capture, ClockMode, PlantCore, PlantSettings
 from .driver import Driver, SimDriver
 from .stimuli import FixedLight, Scenario, SmoothLight
+
+
+class PlantParams(Params):
+    """The plant's parameters, fixed at start (its flags): nothing is settable at run
+    time and its clock is not a mode one can set, so a config set is refused by the model.
+    The timing fields are the core's :class:`PlantSettings` fields (one default, one bound)."""
+
+    stimulus: Literal["smooth_light", "fixed_light"] | None = Field(
+        None, description="a built-in stimulus instead of a scenario file")
+    seed: int | None = Field(None, description="override the scenario's seed")
+    clock: ClockMode = copy(PlantSettings.model_fields["clock"])
+    fps: float | None = Field(None, description="frame rate, Hz (when not given: the head's frame_rate_hz, "
+                                                "30 for ESCHeR)")
+    delay: float = copy(PlantSettings.model_fields["delay_s"])
+    answer_timeout: float = copy(PlantSettings.model_fields["answer_timeout_s"])
+    participants: int = Field(0, ge=0, description="lockstep: joints whose controllers must be up before "
+                                                   "the first frame")
+    startup_timeout: float = Field(30.0, description="lockstep: wall s to wait for --participants")
+    cv_threads: int = Field(1, description="OpenCV threads for image formation (one leaves the other core "
+                                           "to vision)")
+    frames: int | None = Field(None, description="stop after this many frames")
+    duration: float | None = Field(None, description="stop after this many simulated seconds")
+
+
+# PlantParams fields with a flag each (the files and the driver are given by hand, below).
+FLAGS = ("stimulus", "seed", "clock", "fps", "delay", "answer_timeout", "participants", "startup_timeout",
+         "cv_threads")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", metavar="FILE",
                         help="scenario file (YAML or JSON); default: a smoothly moving light")
-    parser.add_argument("--stimulus", choices=["smooth_light", "fixed_light"],
-                        help="a built-in stimulus instead of a scenario file")
-    parser.add_argument("--seed", type=int, help="override the scenario's seed")
-    parser.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
     parser.add_argument("--head-file", metavar="FILE",
                         help="head description (YAML or JSON: lens, geometry, joint limits and speeds, "
                              "rates; see deploy/heads/); default: the scenario's head, else ESCHeR's")
-    parser.add_argument("--fps", type=float, default=None,
-                        help="frame rate, Hz (default: the head's frame_rate_hz, 30 for ESCHeR)")
-    parser.add_argument("--delay", type=float, default=0.05, help="capture to command applied, s (default 0.05)")
-    parser.add_argument("--answer-timeout", type=float, default=1.0,
-                        help="lockstep: wall s to wait for a frame's commands before counting a miss")
-    parser.add_argument("--participants", type=int, default=0,
-                        help="lockstep: joints whose controllers must be up before the first frame")
-    parser.add_argument("--startup-timeout", type=float, default=30.0)
-    parser.add_argument("--cv-threads", type=int, default=1,
-                        help="OpenCV threads for image formation (default 1: the other core serves vision)")
+    add_flags(parser, PlantParams, FLAGS, defaults=True)
     parser.add_argument("--driver", metavar="MODULE:FACTORY",
                         help="the head's driver: FACTORY(scenario, head description) returns one "
                              "(see services/plant/driver.py); default: the simulated head")
     parser.add_argument("--check-driver", action="store_true",
                         help="check the driver against the driver seam (it moves each joint by 2 "
                              "degrees), print what is wrong, and exit: 0 if it conforms")
-    bound = parser.add_mutually_exclusive_group()
-    bound.add_argument("--frames", type=int, help="stop after this many frames")
-    bound.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    add_flags(parser.add_mutually_exclusive_group(), PlantParams, ("frames", "duration"), defaults=True)
+
+
+def params_from_args(args: argparse.Namespace) -> PlantParams:
+    return PlantParams.model_validate(from_flags(args, (*FLAGS, "frames", "duration")))
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
@@ -266,8 +285,10 @@ def _run_clock(node: Node, args: argparse.Namespace, core: PlantCore, pubs: _Pub
             "unsent": pubs.unsent,
         }
 
-    def set_config(mode, params):
-        raise ValueError("the plant's settings are fixed at start (its flags); nothing is settable at run time")
+    params = params_from_args(args)
+
+    def set_config(mode: str | None, changes: dict) -> None:
+        changed(params, mode, changes, "the plant")  # (nothing is settable: always refused)
 
     node.subscribe("joint/*/command", JointCommand, on_command)
     node.subscribe(keys.MEMORY_ANSWER, MemoryAnswer, on_memory)
