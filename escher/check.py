@@ -10,8 +10,11 @@ thread, on a :class:`~escher.bus.MemoryBus`) and holds it to its spec
    dropped and counted (its node's ``dropped`` counters), and the service goes on;
 3. it answers valid input, and everything it publishes is on a declared output, decodes
    as that output's schema and names (in its ``eye``/``joint`` field) the key's instance;
-4. its config behaves: a get answers ``ok`` in its name; a set on the get key, or with a
-   malformed body, is refused with a reason and changes nothing;
+4. its config behaves: a get answers ``ok`` in its name; a set on the get key, with a
+   malformed body, or naming an unknown parameter is refused with a reason and changes
+   nothing; where its module names its parameters model (``PARAMS``, see
+   :mod:`escher.params`), so are a set of a parameter the model does not make settable,
+   a set of a settable number to text, and a mode the model does not declare;
 5. asked to stop (as SIGTERM does, :func:`escher.node.install_signal_handlers`), its loop
    returns within ``stop_within`` seconds and its tokens are withdrawn.
 
@@ -29,9 +32,12 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from pydantic import BaseModel
+
 from escher.bus import MemoryBus, keyexpr_matches
 from escher.errors import DecodeError
 from escher.node import Node, query_config
+from escher.params import settable_fields
 from escher.schemas import codec, keys
 from escher.schemas.base import Message
 from escher.schemas.messages import (
@@ -237,7 +243,7 @@ def check_service(spec: ServiceSpec, argv: list[str] | None = None, *, frames: i
         report.problems.append(f"stopped on input: {errors[0]!r}")
     if thread.is_alive():  # (a bounded run may have finished on its own: nothing to ask)
         config = Report(name)
-        _check_config(config, node, net, name)
+        _check_config(config, node, net, name, getattr(module, "PARAMS", None))
         if thread.is_alive() or errors:  # (it may finish while being asked)
             report.problems += config.problems
     node.request_stop()
@@ -265,7 +271,30 @@ def _settle(node: Node, timeout: float = 10.0) -> None:
         time.sleep(0.01)
 
 
-def _check_config(report: Report, node: Node, net: MemoryBus, name: str) -> None:
+def _refusals(params: type[BaseModel] | None) -> list[tuple[str, ConfigRequest]]:
+    """The config sets a service must refuse: what each tries, and the request."""
+    out = [("a set of an unknown parameter", ConfigRequest(op="set", params={"no_such_parameter": 1}))]
+    if params is None:
+        return out
+    settable = settable_fields(params)
+    fixed = [n for n in params.model_fields if n not in settable]
+    if fixed:
+        out.append((f"a set of {fixed[0]!r}, not settable", ConfigRequest(op="set", params={fixed[0]: 1})))
+    numbers = [n for n in settable if n in params.model_fields
+               and params.model_fields[n].annotation in (int, float)]
+    if numbers:
+        out.append((f"a set of {numbers[0]!r} to text",
+                    ConfigRequest(op="set", params={numbers[0]: "not a number"})))
+    modes = getattr(params, "modes", ())
+    out.append(("a set of an undeclared mode", ConfigRequest(op="set", mode="no-such-mode")))
+    if modes:
+        out.append(("a set of a declared mode with an unknown parameter",
+                    ConfigRequest(op="set", mode=modes[-1], params={"no_such_parameter": 1})))
+    return out
+
+
+def _check_config(report: Report, node: Node, net: MemoryBus, name: str,
+                  params: type[BaseModel] | None = None) -> None:
     served = [key for key, _ in net._snapshot("queryables")]
     if not any(key.endswith(f"/{name}/config") for key in served):
         return  # a service without a config (it serves only its progress)
@@ -284,9 +313,22 @@ def _check_config(report: Report, node: Node, net: MemoryBus, name: str) -> None
     garbage = net.query(f"{keys.head_prefix(HEAD)}/{keys.config_set(name)}", b"\xff", timeout=5.0)
     if not garbage or codec.decode(garbage[0][1], type(reply)).ok:
         report.problems.append("a malformed config set was not refused")
+    for what, request in _refusals(params):
+        try:
+            answer = query_config(net, HEAD, name, request, timeout=5.0)
+        except Exception as exc:
+            report.problems.append(f"{what}: {exc}")
+            continue
+        if answer.ok or not answer.error:
+            report.problems.append(f"{what} was not refused with a reason")
     after = query_config(net, HEAD, name, timeout=5.0)
     if after.mode != reply.mode:
         report.problems.append(f"a refused config set changed the mode ({reply.mode} -> {after.mode})")
+    names = settable_fields(params) if params is not None else ()
+    moved = {k: (reply.params[k], after.params.get(k)) for k in names
+             if k in reply.params and after.params.get(k) != reply.params[k]}
+    if moved:
+        report.problems.append(f"a refused config set changed {moved}")
 
 
 def check_argv(spec: ServiceSpec, instance: str | None, tmp: str) -> list[str]:

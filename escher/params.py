@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import types
 from collections.abc import Callable, Iterable, Mapping
+from copy import copy
 from typing import Annotated, Any, ClassVar, Literal, TypeVar, Union, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
@@ -52,6 +53,12 @@ def _base(annotation: Any) -> Any:
         if len(args) == 1:
             return args[0]
     return annotation
+
+
+def field_of(model: type[BaseModel], name: str) -> Any:
+    """A field of another model, to declare in a service's model as its own (the same
+    default, bounds and description, written once): ``delay: float = field_of(Core, "delay_s")``."""
+    return copy(model.model_fields[name])
 
 
 def _extra(info: FieldInfo, key: str) -> Any:

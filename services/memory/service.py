@@ -29,7 +29,6 @@ on shutdown, and restored on start (delete the file to start from scratch).
 from __future__ import annotations
 
 import argparse
-from copy import copy
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -37,7 +36,7 @@ from pydantic import Field
 
 from escher.lockstep import MEMORY, declare_participant
 from escher.node import Node
-from escher.params import Params, add_flags, from_flags, updated
+from escher.params import Params, add_flags, field_of, from_flags, updated
 from escher.schemas import keys
 from escher.schemas.messages import (
     EYES,
@@ -68,16 +67,18 @@ class MemoryFlags(Params):
 
     mode: MemoryMode = Field("full", description="learn: train only; recall: read-only map, reproduce; "
                                                  "full: both")
-    rows: int = copy(SomParams.model_fields["rows"])
-    cols: int = copy(SomParams.model_fields["cols"])
-    stride: int = copy(MemoryParams.model_fields["stride"])
-    lead: int = copy(MemoryParams.model_fields["lead"])
-    threshold: float = copy(MemoryParams.model_fields["threshold"])
-    reproduce_after: int = copy(MemoryParams.model_fields["reproduce_after"])
+    rows: int = field_of(SomParams, "rows")
+    cols: int = field_of(SomParams, "cols")
+    stride: int = field_of(MemoryParams, "stride")
+    lead: int = field_of(MemoryParams, "lead")
+    threshold: float = field_of(MemoryParams, "threshold")
+    reproduce_after: int = field_of(MemoryParams, "reproduce_after")
     flow: bool = Field(MemoryParams.model_fields["flow"].default,
                        description="the eyes' target flow in the pattern (--no-flow: motor commands only)")
-    seed: int = copy(SomParams.model_fields["seed"])
+    seed: int = field_of(SomParams, "seed")
 
+
+PARAMS = MemoryFlags  # (escher.check holds its config set refusals to it)
 
 FLAGS = ("mode", "rows", "cols", "stride", "lead", "threshold", "reproduce_after", "flow", "seed")
 

@@ -133,6 +133,8 @@ class OracleParams(Params):
         description="start the history over when the target lands this far (m) from its prediction")
 
 
+PARAMS = OracleParams  # (escher.check holds its config set refusals to it)
+
 # OracleParams fields with a flag of their own (the joint's is --joint, required).
 FLAGS = ("input", "pan_share", "predict", "predict_frames", "predict_lead", "predict_jump")
 
@@ -142,7 +144,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--head-file", metavar="FILE",
                         help="head description of the exact model (YAML or JSON; see deploy/heads/): "
                              "the plant's; default: ESCHeR's")
-    add_flags(parser, OracleParams, FLAGS)
+    add_flags(parser, OracleParams, FLAGS, defaults=True)
 
 
 def params_from_args(args: argparse.Namespace) -> OracleParams:

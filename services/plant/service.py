@@ -19,7 +19,6 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from copy import copy
 from pathlib import Path
 from typing import Literal, cast
 
@@ -29,7 +28,7 @@ from pydantic import Field
 from escher.errors import ConfigError
 from escher.lockstep import MEMORY, Barrier
 from escher.node import Node, Publisher
-from escher.params import Params, add_flags, changed, from_flags
+from escher.params import Params, add_flags, changed, field_of, from_flags
 from escher.schemas import keys
 from escher.schemas.messages import EYES, Clock, Frame, GroundTruth, JointCommand, JointState, MemoryAnswer
 from escher.services.optics.description import HeadDescription, load_head, resolve_head
@@ -50,11 +49,11 @@ class PlantParams(Params):
     stimulus: Literal["smooth_light", "fixed_light"] | None = Field(
         None, description="a built-in stimulus instead of a scenario file")
     seed: int | None = Field(None, description="override the scenario's seed")
-    clock: ClockMode = copy(PlantSettings.model_fields["clock"])
+    clock: ClockMode = field_of(PlantSettings, "clock")
     fps: float | None = Field(None, description="frame rate, Hz (when not given: the head's frame_rate_hz, "
                                                 "30 for ESCHeR)")
-    delay: float = copy(PlantSettings.model_fields["delay_s"])
-    answer_timeout: float = copy(PlantSettings.model_fields["answer_timeout_s"])
+    delay: float = field_of(PlantSettings, "delay_s")
+    answer_timeout: float = field_of(PlantSettings, "answer_timeout_s")
     participants: int = Field(0, ge=0, description="lockstep: joints whose controllers must be up before "
                                                    "the first frame")
     startup_timeout: float = Field(30.0, description="lockstep: wall s to wait for --participants")
@@ -63,6 +62,8 @@ class PlantParams(Params):
     frames: int | None = Field(None, description="stop after this many frames")
     duration: float | None = Field(None, description="stop after this many simulated seconds")
 
+
+PARAMS = PlantParams  # (escher.check holds its config set refusals to it)
 
 # PlantParams fields with a flag each (the files and the driver are given by hand, below).
 FLAGS = ("stimulus", "seed", "clock", "fps", "delay", "answer_timeout", "participants", "startup_timeout",

@@ -90,6 +90,8 @@ class RecorderParams(Params):
     name: str = Field("recorder", description="service name")
 
 
+PARAMS = RecorderParams  # (escher.check holds its config set refusals to it)
+
 # The RecorderParams with a flag each (the output and the keys take paths and lists).
 FLAGS = tuple(RecorderParams.model_fields)
 

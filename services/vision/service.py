@@ -56,6 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"initial parameter, repeatable; known: {', '.join(VisionConfig.model_fields)}")
 
 
+PARAMS = VisionConfig  # every field settable, no modes (escher.check holds its refusals to it)
+
+
 def parse_settings(items: list[str]) -> dict[str, Scalar]:
     """``KEY=VALUE`` strings to parameters (values read as JSON when they parse, else text)."""
     out: dict[str, Scalar] = {}

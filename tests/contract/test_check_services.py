@@ -35,6 +35,8 @@ def test_the_built_in_services_are_registered():
     ("crash", "RuntimeError"),
     ("deaf", "bad inputs"),
     ("slow_stop", "after a stop request"),
+    ("lax_config", "a set of an unknown parameter was not refused"),
+    ("fixed_settable", "a set of 'hidden', not settable was not refused"),
 ])
 def test_the_checker_catches_a_broken_contract(fault: str, problem: str):
     report = check_service(misbehaving.SPEC, ["--fault", fault])
