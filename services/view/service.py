@@ -4,7 +4,8 @@ Subscriptions (under ``escher/<head>/``): both cameras *latest only* (the view w
 the newest image, never a backlog), every eye's target observation and every joint's
 diagnostics (all of them: they are small and the plots want every point).
 
-Schedule, on the node's spin thread (so the core needs no lock):
+Schedule, on the node's spin thread (so the core needs no lock), its periods as the
+node's timers (:meth:`escher.node.Node.every`):
 
 * plot records go to the Foxglove server as their messages arrive;
 * marked camera views are drawn and published at most ``image_rate`` times a second,
@@ -18,8 +19,6 @@ Schedule, on the node's spin thread (so the core needs no lock):
 from __future__ import annotations
 
 import logging
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,7 +35,6 @@ log = logging.getLogger(__name__)
 
 SERVICE = "view"
 ONCE_TIMEOUT = 15.0  # s: how long --once waits for frames when --duration is not given
-_DRAIN = 500  # events handled between two schedule checks at most
 
 
 @dataclass(frozen=True)
@@ -80,8 +78,7 @@ class ViewStats:
     written: list[Path] = field(default_factory=list)
 
 
-def run(node: Node, options: ViewOptions, server: FoxgloveView | None = None, *,
-        clock: Callable[[], float] = time.monotonic) -> ViewStats:
+def run(node: Node, options: ViewOptions, server: FoxgloveView | None = None) -> ViewStats:
     """Watch the node's head until stopped, the duration ends, or (``once``) PNGs are out.
 
     ``server`` is an already started :class:`FoxgloveView` (or None for PNG only); the
@@ -135,33 +132,20 @@ def run(node: Node, options: ViewOptions, server: FoxgloveView | None = None, *,
                 server.log_camera(eye, panel, core.time.log_ns(frame.t))
                 stats.images_published += 1
 
-    start = clock()
     span = options.deadline_after
-    deadline = None if span is None else start + span
-    image_period = 1.0 / options.image_rate
-    next_image = start
-    next_png = start + options.every
     writer = BackgroundWriter(options.png) if options.png is not None and not options.once else None
+    if server is not None:
+        node.every(1.0 / options.image_rate, publish_cameras)
+    if writer is not None:
+        def submit() -> None:
+            assert writer is not None
+            writer.submit(core)
+
+        node.every(options.every, submit)
     try:
-        while not node.stopping:
-            now = clock()
-            if deadline is not None and now >= deadline:
-                break
-            if options.once and core.has_observed():
-                write_once()
-                return stats
-            if server is not None and now >= next_image:
-                publish_cameras()
-                next_image = now + image_period
-            if writer is not None and now >= next_png:
-                writer.submit(core)
-                next_png = now + options.every
-            wakes = [t for t in (next_image if server is not None else None,
-                                 next_png if writer is not None else None, deadline) if t is not None]
-            if node.spin_once(max(0.0, min([0.1, *(t - clock() for t in wakes)]))):
-                for _ in range(_DRAIN):  # handle what queued up before looking at the clock again
-                    if not node.spin_once(0):
-                        break
+        if node.spin(until=core.has_observed if options.once else None, timeout=span) and options.once:
+            write_once()
+            return stats
     finally:
         if writer is not None:
             writer.close()

@@ -112,3 +112,21 @@ def test_periodic_pngs_are_written_in_the_background_and_finished_on_exit(tmp_pa
     thread.join(5)
     assert stats.png_writes >= 1 and [p.name for p in stats.written] == [CAMERAS_PNG, PLOTS_PNG]
     assert sorted(p.name for p in tmp_path.iterdir()) == [CAMERAS_PNG, PLOTS_PNG]  # no temporary left
+
+
+def test_its_schedule_is_the_nodes_timers(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Images at ``image_rate`` and PNGs every ``every`` seconds are :meth:`Node.every`
+    timers (no loop of its own), and a run ends at its duration though nothing came."""
+    periods: list[float] = []
+    every = Node.every
+
+    def spy(self: Node, period: float, callback) -> None:
+        periods.append(period)
+        every(self, period, callback)
+
+    monkeypatch.setattr(Node, "every", spy)
+    with Node(SERVICE, HEAD, MemoryBus()) as node:
+        stats = run(node, ViewOptions(png=tmp_path, every=0.25, duration=0.6, image_rate=4.0),
+                    FakeServer(node))  # type: ignore[arg-type]
+    assert sorted(periods) == [0.25, 0.25]  # 1 / image_rate, every
+    assert stats.png_writes >= 1 and not node.stopping
