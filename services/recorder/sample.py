@@ -2,7 +2,8 @@
 
 A private router on a free loopback port, the recorder, four oracle joints
 (``--input truth``) and the plant (``smooth_light``, a fixed seed, lockstep, a fixed
-frame count), each its own process as in a real stack. The recorder uses a fixed
+frame count), each its own process as in a real stack: the first six are a stack the
+launcher runs (:mod:`escher.launch.harness`), the plant a command run beside it. The recorder uses a fixed
 ``--epoch``, so the simulated content and every log time are the same on every run;
 only the ``Clock.wall`` stamps (and so the compressed bytes) differ.
 
@@ -13,16 +14,16 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import subprocess
+import shutil
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
+from typing import Any
 
 from escher.bus import ZenohBus
 from escher.errors import EscherError
+from escher.launch import harness
 from escher.launch.harness import free_port
 from escher.node import query_config
 from escher.schemas.messages import JOINTS
@@ -31,21 +32,6 @@ from escher.zconf import ZenohSettings
 DEFAULT_OUT = Path("recordings/sample/sample.mcap")
 EPOCH_S = 1_700_000_000.0
 RECORDER = "sample-recorder"
-
-
-def _wait_token(bus: ZenohBus, keyexpr: str, timeout: float = 30.0) -> None:
-    event = threading.Event()
-
-    def on_token(key: str, alive: bool) -> None:
-        if alive:
-            event.set()
-
-    handle = bus.watch_liveliness(keyexpr, on_token, history=True)
-    try:
-        if not event.wait(timeout):
-            raise EscherError(f"{keyexpr} did not come up within {timeout} s")
-    finally:
-        handle.undeclare()
 
 
 def _wait_recorded(bus: ZenohBus, head: str, expected: dict[str, int], timeout: float = 30.0) -> None:
@@ -60,18 +46,24 @@ def _wait_recorded(bus: ZenohBus, head: str, expected: dict[str, int], timeout: 
     raise EscherError(f"the recorder wrote {received}, expected at least {expected}")
 
 
-def _escher(*args: str) -> list[str]:
-    return [sys.executable, "-m", "escher.cli", *args]
-
-
-def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        return proc.wait(timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        return proc.wait()
+def _stack(endpoint: str, head: str, out: Path, image_every: int) -> dict[str, Any]:
+    """The router, the recorder and the four oracles, each healthy by its own token (the
+    oracles by their lockstep token: the plant then finds them); the plant runs after."""
+    after_router = {"router": {"condition": "service_healthy"}}
+    services: dict[str, Any] = {
+        "router": {"command": ["escher", "router", "--listen", endpoint, "--head", head],
+                   "x-escher": {"liveliness": f"escher/{head}/alive/router"}},
+        RECORDER: {"command": ["escher", "record", "-o", str(out), "--epoch", str(EPOCH_S), "--name", RECORDER,
+                               "--image-every", str(image_every), f"escher/{head}/**"],
+                   "x-escher": {"liveliness": f"escher/{head}/alive/{RECORDER}"}, "depends_on": after_router,
+                   "stop_grace_period": "10s"},  # (time to finish the file)
+    }
+    for joint in JOINTS:
+        services[f"oracle-{joint}"] = {
+            "command": ["escher", "run", "oracle", "--joint", joint, "--input", "truth"],
+            "x-escher": {"liveliness": f"escher/{head}/lockstep/{joint}/oracle-{joint}"},
+            "depends_on": {RECORDER: {"condition": "service_healthy"}}}
+    return {"name": f"sample-{head}", "services": services}
 
 
 def make_sample(out: Path = DEFAULT_OUT, *, frames: int = 90, seed: int = 1, head: str = "head",
@@ -85,49 +77,32 @@ def make_sample(out: Path = DEFAULT_OUT, *, frames: int = 90, seed: int = 1, hea
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, ESCHER_CONNECT=endpoint, ESCHER_HEAD=head, ESCHER_LOG_LEVEL="WARNING")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent)) / out.name
-    spawn: dict = {"env": env, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
-                   "start_new_session": True}
-    procs: list[subprocess.Popen] = [subprocess.Popen(_escher("router", "--listen", endpoint, "--head", head), **spawn)]
-    bus = None
+    folder = Path(tempfile.mkdtemp(dir=out.parent)).resolve()
+    tmp = folder / out.name
+    env["ESCHER_STATE_DIR"] = str(folder / "state")
     try:
-        bus = ZenohBus.open(ZenohSettings(connect=[endpoint]))
-        _wait_token(bus, f"escher/{head}/alive/router")
-        recorder = subprocess.Popen(
-            [sys.executable, "-m", "escher.cli", "record", "-o", str(tmp),
-             "--epoch", str(EPOCH_S), "--name", RECORDER,
-             "--image-every", str(image_every), f"escher/{head}/**"], **spawn)
-        procs.append(recorder)
-        _wait_token(bus, f"escher/{head}/alive/{RECORDER}")
-        for joint in JOINTS:
-            procs.append(subprocess.Popen(_escher("run", "oracle", "--joint", joint, "--input", "truth"), **spawn))
-        for joint in JOINTS:
-            _wait_token(bus, f"escher/{head}/lockstep/{joint}/oracle-{joint}")
-        plant = subprocess.run(
-            _escher("run", "plant", "--stimulus", "smooth_light", "--seed", str(seed), "--clock", "lockstep",
-                    "--participants", str(len(JOINTS)), "--frames", str(frames)),
-            env=env, capture_output=True, text=True, timeout=300, check=False)
-        if plant.returncode != 0:
-            raise EscherError(f"the plant failed ({plant.returncode}): {plant.stderr[-500:]}")
-        prefix = f"escher/{head}/"
-        expected = {prefix + "plant/camera/right": frames,
-                    **{prefix + f"joint/{j}/command": frames for j in JOINTS}}
-        _wait_recorded(bus, head, expected)
-        gaps = query_config(bus, head, RECORDER).params.get("gaps", 0)
-        if gaps:
-            raise EscherError(f"{gaps} messages were lost on the way to the recorder")
-        if _stop(recorder) != 0:
-            raise EscherError("the recorder did not stop cleanly")
+        with harness.up(_stack(endpoint, head, tmp, image_every), folder / "stack", env) as running:
+            with ZenohBus.open(ZenohSettings(connect=[endpoint])) as bus:
+                plant = running.escher(
+                    "run", "plant", "--stimulus", "smooth_light", "--seed", str(seed), "--clock", "lockstep",
+                    "--participants", str(len(JOINTS)), "--frames", str(frames), timeout=300)
+                if plant.returncode != 0:
+                    raise EscherError(f"the plant failed ({plant.returncode}): {plant.stderr[-500:]}")
+                prefix = f"escher/{head}/"
+                expected = {prefix + "plant/camera/right": frames,
+                            **{prefix + f"joint/{j}/command": frames for j in JOINTS}}
+                _wait_recorded(bus, head, expected)
+                gaps = query_config(bus, head, RECORDER).params.get("gaps", 0)
+                if gaps:
+                    raise EscherError(f"{gaps} messages were lost on the way to the recorder")
+        # (escher down has stopped the stack, the recorder first: it has finished its file)
+        recorder = running.ps()[RECORDER]
+        if recorder["exit_code"] != 0:
+            raise EscherError(f"the recorder did not stop cleanly ({recorder['state']}, "
+                              f"exit {recorder['exit_code']})")
         os.replace(tmp, out)
     finally:
-        if bus is not None:
-            bus.close()
-        for proc in reversed(procs):
-            _stop(proc)
-        if tmp.parent.exists():
-            for leftover in tmp.parent.iterdir():
-                leftover.unlink()
-            tmp.parent.rmdir()
+        shutil.rmtree(folder, ignore_errors=True)
     return out
 
 
