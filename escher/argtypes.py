@@ -2,32 +2,29 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import tempfile
-from collections.abc import Callable
 from pathlib import Path
 
+from pydantic import Field
+
 from escher.errors import EscherError
+from escher.params import value_type
+
+# Bounded values, read as a parameters model's flags are (escher.params): one parser.
+positive_float = value_type(float, Field(gt=0))
+positive_int = value_type(int, Field(gt=0))
+positive_seconds = value_type(float, Field(gt=0, json_schema_extra={"unit": "seconds"}))
 
 
-def _positive(kind: Callable[[str], float], what: str) -> Callable[[str], float]:
-    def parse(text: str) -> float:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
-        return value
-
-    parse.__name__ = kind.__name__
-    return parse
-
-
-positive_float = _positive(float, "a positive number")
-positive_int = _positive(int, "a positive integer")
-positive_seconds = _positive(float, "a positive number of seconds")
+def _writable(folder: Path, failure: str) -> None:
+    """Create ``folder`` (and its parents) if needed and write a temporary file in it;
+    else :class:`EscherError`: ``failure`` and the reason."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as exc:
+        raise EscherError(f"{failure}: {exc.strerror or exc}") from None
 
 
 def output_folder(path: Path, what: str = "output folder") -> Path:
@@ -36,11 +33,7 @@ def output_folder(path: Path, what: str = "output folder") -> Path:
     that a long run never ends on a path it could not write."""
     if path.exists() and not path.is_dir():
         raise EscherError(f"{what} {path} is a file, not a folder")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        tempfile.TemporaryFile(dir=path).close()
-    except OSError as exc:
-        raise EscherError(f"cannot write in {what} {path}: {exc.strerror or exc}") from None
+    _writable(path, f"cannot write in {what} {path}")
     return path
 
 
@@ -53,11 +46,7 @@ def output_file(path: Path, what: str = "output file") -> Path:
     folder = path.parent
     if folder.exists() and not folder.is_dir():
         raise EscherError(f"cannot write {what} {path}: {folder} is a file, not a folder")
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        tempfile.TemporaryFile(dir=folder).close()
-    except OSError as exc:
-        raise EscherError(f"cannot write {what} {path}: {exc.strerror or exc}") from None
+    _writable(folder, f"cannot write {what} {path}")
     if path.exists() and not os.access(path, os.W_OK):
         raise EscherError(f"cannot write {what} {path}: permission denied")
     return path
