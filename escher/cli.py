@@ -113,35 +113,27 @@ def cmd_schemas_export(args: argparse.Namespace) -> int:
 def cmd_topics(args: argparse.Namespace) -> int:
     from escher.inspect import topics
 
-    bus = _open_bus(args)
-    try:
+    with _open_bus(args) as bus:
         topics(bus, args.keyexpr, args.window)
-    finally:
-        bus.close()
     return 0
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
     from escher.inspect import echo
 
-    bus = _open_bus(args)
-    try:
-        n = echo(bus, args.keyexpr, args.count, args.timeout, args.raw)
-    except KeyboardInterrupt:
-        n = 1
-    finally:
-        bus.close()
+    with _open_bus(args) as bus:
+        try:
+            n = echo(bus, args.keyexpr, args.count, args.timeout, args.raw)
+        except KeyboardInterrupt:
+            n = 1
     return 0 if n or args.count is None else 1
 
 
 def cmd_hz(args: argparse.Namespace) -> int:
     from escher.inspect import hz
 
-    bus = _open_bus(args)
-    try:
+    with _open_bus(args) as bus:
         hz(bus, args.keyexpr, args.window)
-    finally:
-        bus.close()
     return 0
 
 
