@@ -31,10 +31,12 @@ GOALS = {  # section, metric, label, paper, goal, comparison
         ("imitation", "correlation_typical_median", "Imitation: reproduced vs typical motion (r)", "described",
          0.9, "ge"),
         ("imitation", "correlation_prototype_median", "Imitation: reproduced vs prototype played (r)", "—", None, None),
-        ("stability_memory", "after_over_before_median", "Tracking after / before a discontinuity, with memory", "—",
-         1.1, "le"),
-        ("stability_none", "after_over_before_median", "Tracking after / before a discontinuity, without", "—",
-         None, None),
+        # Gesture to gesture within one held-out run: not the long-term stability of §3.6,
+        # which `escher stability` measures (docs/stability), so no goal here.
+        ("stability_memory", "after_over_before_median",
+         "Held-out tracking, each gesture / the gesture before it (median), with memory", "—", None, None),
+        ("stability_none", "after_over_before_median",
+         "Held-out tracking, each gesture / the gesture before it (median), without", "—", None, None),
     ],
 }
 QUICK_GOALS = {("recognition", "gestures"): 8.0}  # quick runs: at least 8 held-out gestures
@@ -104,6 +106,9 @@ def memory_report(out: Path, seeds: list[int] | int = 0, quick: bool = False) ->
     lines += ["", f"Training gestures per seed: {_fmt(c['patterns']['median'])} [{_fmt(c['patterns']['min'])}–"
               f"{_fmt(c['patterns']['max'])}]; reproductions played per seed: {_fmt(im['reproductions']['median'])}. "
               f"Figures from seed {seeds[0]}.", ""]
+    lines += ["Long-term stability (§3.6: tracking a repertoire again after a long discontinuity, with the "
+              "memory and without it, against the goal of ≤ 1.1 with it and ≥ 1.3 without) is a separate "
+              "experiment, `escher stability`: see docs/stability/README.md for its runs and verdict.", ""]
     lines += _confusion_table(total, len(seeds))
     lines += [f"![{n}]({n})" for n in names]
     return "\n".join(lines) + "\n", names, {"summary": summary, "per_seed": per_seed, "seeds": seeds,

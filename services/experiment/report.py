@@ -222,7 +222,10 @@ class Row:
         v = self.value(stat)
         if math.isnan(v):
             return "n/a"
-        ok = {"le": v <= self.goal, "ge": v >= self.goal, "eq": v == self.goal}[self.cmp]
+        # A figure that equals its goal but for rounding (3.8 / (38 / 9) is 0.8999999999999999)
+        # meets it.
+        at = math.isclose(v, self.goal, rel_tol=1e-9, abs_tol=1e-12)
+        ok = {"le": v <= self.goal or at, "ge": v >= self.goal or at, "eq": at}[self.cmp]
         return "yes" if ok else "**no**"
 
 

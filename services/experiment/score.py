@@ -138,7 +138,9 @@ def dominance_time(data: RunData, joint: str, threshold: float = 0.5) -> float:
 def helps_from(data: RunData, adaptive: str = "right", reference: str = "left", window_s: float = 1.0) -> float:
     """Start of the first 1 s window from which the adaptive eye's error power stays below the
     reference eye's in every window to the end of the run (s); ``inf``: it never does.
-    Windows in which either eye saw nothing are skipped."""
+    Windows in which either eye saw nothing are skipped. From the first window on: the
+    run's first frame time (a window's start is half a window before its centre, which
+    would put it half a frame before the run began)."""
     times, p_ada = error_power(data, adaptive, window_s)
     _, p_ref = error_power(data, reference, window_s)
     ok = ~(np.isnan(p_ada) | np.isnan(p_ref))
@@ -147,7 +149,7 @@ def helps_from(data: RunData, adaptive: str = "right", reference: str = "left", 
         return math.inf
     worse = np.flatnonzero(~better)
     first = worse[-1] + 1 if worse.size else 0
-    return float(times[first] - window_s / 2)
+    return max(float(times[first] - window_s / 2), float(data.t[0]))
 
 
 def residual_deg(data: RunData, eye: str, start_s: float) -> tuple[float, float]:

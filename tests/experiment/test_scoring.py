@@ -128,6 +128,8 @@ def test_a_large_network_is_not_a_helpful_one():
     assert helps_from(data) == pytest.approx(20.0, abs=1.0)
     data.error["right"][-30:, 0] = 45.0  # worse again at the end: it never helps for good
     assert helps_from(data) == math.inf
+    data.error["right"][:, 0] = 10.0  # better from the first frame: from the run's start, not before it
+    assert helps_from(data) == data.t[0]
 
 
 def test_never_is_judged_on_the_worst_seed():
@@ -240,3 +242,11 @@ def test_the_replaced_metrics_read_the_same_from_a_real_recording(tmp_path):
     assert new["transient_s"] == math.inf and abs(new["pan_share_of_gaze"]) < 0.05
     assert dominance_time(read, "vergence_right") == pytest.approx(1.0, abs=0.05)
     assert helps_from(read) == pytest.approx(20.0, abs=1.0)
+
+
+def test_a_figure_at_its_goal_but_for_rounding_meets_it():
+    row = next(r for r in report.ROWS if r.name == "ratio_over_floor_ratio")
+    assert row.goal == 0.9 and row.cmp == "ge"
+    exact = 3.8 / (38 / 9)  # 0.9, as a float: 0.8999999999999999
+    assert exact < 0.9 and row.met({"median": exact}) == "yes"
+    assert row.met({"median": 0.8999}) == "**no**"
