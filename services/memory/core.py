@@ -62,6 +62,11 @@ class MemoryParams(BaseModel):
                              "before its first: the plant captures 2 frames ahead of their answers)")
     yield_px: float = Field(20.0, gt=0, description="a prototype yields to tracking when its joint's image "
                                                     "error exceeds this")
+    agree_deg: float = Field(
+        0.5, gt=0, description="a part of a stretch with no blank is answered only if the patterns that "
+                               "recognise it moved alike, within this (deg RMS about their mean): a still "
+                               "target's episodes do (about 0.01), a moving target's, cut at any phase, do "
+                               "not (1-4)")
     threshold: float = Field(0.8, ge=0, le=1, description="membership that triggers a reproduction")
     reproduce_after: int = Field(0, ge=0, description="gestures to have learned before reproducing")
     fps: float = Field(30.0, gt=0)
@@ -156,7 +161,9 @@ class MemoryCore:
         prototypes: list[Prototype] = []
         if (self.mode in ("recall", "full") and ident.class_id is not None and not known.novel
                 and self.kin_membership(pattern.vector, ident.class_id, gesture.part) >= self.params.threshold
-                and self.map.updates >= self.params.reproduce_after):
+                and self.map.updates >= self.params.reproduce_after
+                and (gesture.part == "gesture"
+                     or self.disagreement_deg(pattern.vector, ident.class_id, gesture.part) <= self.params.agree_deg)):
             start = gesture.end + 1 + (self.params.episode_lead if gesture.cut else self.params.lead)
             prototypes = self.prototypes(ident.class_id, start, t, gesture.part)
             self.reproduced += bool(prototypes)
@@ -205,6 +212,20 @@ class MemoryCore:
         shape = np.mean([m.shape * m.scale for m in motors], axis=0)
         frames = int(round(np.mean([m.frames for m in motors])))
         return resample(shape, frames + 1), frames
+
+    def disagreement_deg(self, x: np.ndarray, class_id: int, part: str) -> float:
+        """How far the remembered patterns that vote for ``x`` (its k nearest, of ``class_id``
+        and ``part``: :meth:`kin_membership`) move apart from their mean motion: the RMS
+        over them, the joints and the motion's samples of each one's displacement less
+        their mean, in degrees."""
+        classes = self.map.pattern_classes()
+        same = np.array([m.part == part for m in self.motor]) & (classes == class_id)
+        d = np.linalg.norm(self.map.patterns - x, axis=1)
+        voters = [i for i in np.argsort(d, kind="stable")[: self.map.params.k] if same[i]]
+        if not voters:
+            raise ValueError(f"no remembered {part} of class {class_id} is near")
+        each = np.array([self.motor[i].shape * self.motor[i].scale for i in voters])
+        return float(np.degrees(np.sqrt(np.mean((each - each.mean(axis=0)) ** 2))))
 
     def prototypes(self, class_id: int, start: int, t: float, part: str = "gesture") -> list[Prototype]:
         """One velocity prototype per joint that plays the class's typical motion from frame ``start``."""
