@@ -245,3 +245,38 @@ def test_an_episode_answers_only_to_episodes():
     assert episode.pattern is not None and core.kin_membership(episode.pattern.vector, known.class_id, "onset") == 0.0
     assert not episode.prototypes and not episode.category.reproduce
     assert gesture.prototypes and gesture.category.reproduce
+
+
+def test_a_target_moving_without_a_blank_is_tracked_not_answered_by_a_class_average():
+    """A stretch with no blank of a target that moves (a sweep, again and again, for 25 s)
+    is cut into episodes at every phase of its motion. The episodes that recognise one
+    moved apart by degrees, so the class's average motion played open loop would leave the
+    target: none is answered, and the controllers go on tracking. A still target's episodes
+    agree to a hundredth of a degree, and are answered (the test above)."""
+    from memory_synth import still, sweep
+
+    def spread(core: MemoryCore, answer) -> float | None:
+        try:
+            return core.disagreement_deg(answer.pattern.vector, answer.category.class_id, "episode")
+        except ValueError:  # no episode among its voters yet
+            return None
+
+    core, _ = trained(60)
+    moving = [f for c in range(8) for f in sweep("horizontal", 95, start=20_000 + 95 * c, seed=c)]
+    answers, parts = [], []
+    for f in moving:
+        a = core.add(f)
+        if a is not None:
+            answers.append(a)
+            parts.append(core.motor[-1].part)
+    assert len(answers) >= 20 and parts.count("episode") >= 20
+    assert not any(a.prototypes for a in answers)  # none answered...
+    spreads = [spread(core, a) for a, part in zip(answers, parts, strict=True)
+               if part == "episode" and a.category.class_id is not None]
+    known = [s for s in spreads if s is not None]
+    assert len(known) >= 10 and min(known[2:]) > core.params.agree_deg  # ...because its voters disagree
+    held, _ = trained(60)
+    for f in still(120 + 30 * 14, start=10_000):
+        last = held.add(f)
+    assert last is not None and last.prototypes  # a still target's last episode is answered...
+    assert spread(held, last) is not None and spread(held, last) < 0.05  # ...its voters agree
