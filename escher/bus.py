@@ -164,10 +164,18 @@ class ZenohBus:
 
         if not history:
             return _Undeclare(self.session.declare_subscriber(keyexpr, on_sample))
-        from zenoh.ext import HistoryConfig, declare_advanced_subscriber
+        from zenoh.ext import HistoryConfig, RecoveryConfig, declare_advanced_subscriber
 
+        # Recovery: the first sample after a gap in a publisher's sequence numbers (the
+        # router was away: the subscription stays declared, the samples in between are
+        # lost) makes it fetch the missing ones from that publisher's cache. History alone
+        # fetches only when a publisher is newly detected, which a reconnection may not be
+        # (the recorder then missed a realtime outage's frames about one time in three).
+        # Zenoh wants a recovery mode named: heartbeat (our publishers send none, so only
+        # gaps followed by a sample are recovered).
         return _Undeclare(declare_advanced_subscriber(
-            self.session, keyexpr, on_sample, history=HistoryConfig(detect_late_publishers=True)))
+            self.session, keyexpr, on_sample, history=HistoryConfig(detect_late_publishers=True),
+            recovery=RecoveryConfig(periodic_queries=None, heartbeat=True)))
 
     def serve(self, key: str, callback: QueryCallback) -> Handle:
         return _Undeclare(self.session.declare_queryable(key, lambda q: callback(_ZenohQuery(q))))
