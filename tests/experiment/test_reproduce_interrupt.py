@@ -62,6 +62,21 @@ def _stop(proc: subprocess.Popen, ident: str) -> None:
         os.kill(pid, signal.SIGKILL)
 
 
+def _what_is_left(tmp_path: Path, ident: str, logged: list[str]) -> str:
+    """What a stop that hangs leaves to look at: the stand-ins' log, each live process of
+    the test (its command line) and the launchers' logs."""
+    parts = [f"stand-in log: {logged}"]
+    for pid in [*_ours(ident)]:
+        try:
+            cmd = (Path("/proc") / str(pid) / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        parts.append(f"live {pid}: {cmd}")
+    for log in sorted((tmp_path / "out").glob("**/*.log")):
+        parts.append(f"--- {log.relative_to(tmp_path)}\n{log.read_text()[-2000:]}")
+    return "\n".join(parts)
+
+
 def test_ctrl_c_during_reproduce_stops_every_process_says_so_and_writes_no_report(tmp_path):
     proc, ident, lines = _start(tmp_path, runs=2)
     try:
@@ -69,7 +84,10 @@ def test_ctrl_c_during_reproduce_stops_every_process_says_so_and_writes_no_repor
                            "the first run's plant to start")
         run = first[0].split()[1]
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the terminal signals the foreground group
-        _, err = proc.communicate(timeout=120)
+        try:
+            _, err = proc.communicate(timeout=150)  # (longer than the harness's 120 s stop wait)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"reproduce did not stop after Ctrl-C:\n{_what_is_left(tmp_path, ident, lines())}")
         assert proc.returncode == 130, err
         assert _ours(ident) == [], f"processes left behind: {lines()}"
         assert f"slow {run} stopped" in lines() and f"plant {run} stopped" in lines(), lines()
