@@ -44,13 +44,20 @@ def _start(tmp_path: Path, runs: int, ignore_sigint: bool = False):
     env = {**os.environ, "STAND_IN_LOG": str(log), "STAND_IN_ID": ident}
     env.pop("ESCHER_STATE_DIR", None)
 
-    def ignore() -> None:  # as a job started with `&` from a script
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    def as_a_terminal_starts_it() -> None:
+        # A shell's job starts with SIGINT and SIGTERM at their defaults and unblocked,
+        # whatever the test process has done with them (a disposition of SIG_IGN and a
+        # blocked mask are inherited across exec).
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+        if ignore_sigint:  # as a job started with `&` from a script
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     proc = subprocess.Popen([sys.executable, str(STAND_IN), str(tmp_path / "out"), str(runs)],
                             env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True,  # its own group: a terminal's
-                            preexec_fn=ignore if ignore_sigint else None)
+                            preexec_fn=as_a_terminal_starts_it)
     lines = lambda: log.read_text().splitlines() if log.exists() else []  # noqa: E731
     return proc, ident, lines
 
