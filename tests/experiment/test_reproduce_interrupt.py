@@ -84,6 +84,7 @@ def _what_is_left(tmp_path: Path, ident: str, logged: list[str]) -> str:
     return "\n".join(parts)
 
 
+@pytest.mark.timeout(300)  # (past the 150 s wait below, so that a hang reports what it left)
 def test_ctrl_c_during_reproduce_stops_every_process_says_so_and_writes_no_report(tmp_path):
     proc, ident, lines = _start(tmp_path, runs=2)
     try:
