@@ -190,9 +190,13 @@ class MemoryCore:
         if not len(classes):
             return 0.0
         same = np.array([m.part == part for m in self.motor])
-        d = np.linalg.norm(self.map.patterns - x, axis=1)
-        nearest = np.argsort(d, kind="stable")[: self.map.params.k]
+        nearest = self._nearest(x)
         return float(np.mean((classes[nearest] == class_id) & same[nearest]))
+
+    def _nearest(self, x: np.ndarray) -> np.ndarray:
+        """Indices of the k remembered patterns nearest to ``x`` (the membership vote's)."""
+        d = np.linalg.norm(self.map.patterns - x, axis=1)
+        return np.argsort(d, kind="stable")[: self.map.params.k]
 
     def _keep(self, pattern: Pattern, part: str = "gesture") -> None:
         self.motor.append(Motor(pattern.motor, pattern.motor_scale, pattern.frames, pattern.start, pattern.end, part))
@@ -220,8 +224,7 @@ class MemoryCore:
         their mean, in degrees."""
         classes = self.map.pattern_classes()
         same = np.array([m.part == part for m in self.motor]) & (classes == class_id)
-        d = np.linalg.norm(self.map.patterns - x, axis=1)
-        voters = [i for i in np.argsort(d, kind="stable")[: self.map.params.k] if same[i]]
+        voters = [i for i in self._nearest(x) if same[i]]
         if not voters:
             raise ValueError(f"no remembered {part} of class {class_id} is near")
         each = np.array([self.motor[i].shape * self.motor[i].scale for i in voters])
