@@ -156,6 +156,10 @@ class FelParams(Params):
                            "credited one, made from the same reading (before the first command could act: a "
                            "release, a flash's onset), judges the same error again and is not credited. Off "
                            "by default until the committed report is made with it (docs/robustness)")
+    playback_reflex: bool = Field(
+        False, description="keep the reflex on under a memory prototype: the prototype stands for the learned "
+                           "part of the command (u_nn), the reflex still corrects what the image shows; "
+                           "learning stays gated")
     seed: int = 0
 
     def learning_step(self) -> float:
@@ -398,7 +402,17 @@ class FelController:
             return None
         value = proto.values[index]
         u = value - x.q if proto.kind == "position" else value
-        return Step(x.frame, proto.kind, value, 0.0, 0.0, u, 1.0, False)
+        if not (self.params.playback_reflex and x.seen):
+            return Step(x.frame, proto.kind, value, 0.0, 0.0, u, 1.0, False)
+        # FEL with the prototype in the network's place: u = u_fb + u_proto. The reflex's
+        # command is in the controller's own units (a step to reach by the next frame in
+        # position control, a rate in velocity control); the prototype's are its kind's.
+        signal, u_fb = self.reflex(x)
+        if proto.kind == "velocity" and self.params.control == "position":
+            u_fb /= self._period
+        elif proto.kind == "position" and self.params.control == "velocity":
+            u_fb *= self._period
+        return Step(x.frame, proto.kind, value + u_fb, signal, u_fb, u, 1.0, False)
 
     def step(self, x: JointInput) -> Step:
         """Answer frame ``x.frame``; learn from it if adaptive and the target is seen."""
@@ -421,7 +435,7 @@ class FelController:
         if self.mode == "playback" or self._next is not None:
             played = self._playback_step(x)
             if played is not None:
-                self._remember(x.frame, None, played.u_nn, x.q)
+                self._remember(x.frame, None, played.u_nn + played.u_fb, x.q)
                 return played
         self._unseen = 0 if x.seen else self._unseen + 1
         if self.mode == "held" or not x.seen:

@@ -59,7 +59,7 @@ PARAMS = FelParams  # (escher.check holds its config set refusals to it)
 # FelParams fields with a flag of their own (the rest keep the model's defaults; the
 # settable ones change at run time through the config queryable).
 FLAGS = ("gain", "learning_rate", "hidden", "weight_decay", "delay_frames", "efference_copy", "learner",
-         "radial_predict", "radial_credit_once")
+         "radial_predict", "radial_credit_once", "playback_reflex")
 
 
 def _schedule(text: str) -> list[tuple[int, str]]:

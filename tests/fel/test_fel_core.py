@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import toyplant as tp
@@ -294,3 +296,44 @@ def test_a_diverging_network_falls_back_to_good_weights_and_counts_it():
 def test_the_default_settings_never_diverge():
     c = _trained(1800)
     assert c.divergences == 0
+
+
+def _hold_on_a_still_light(playback_reflex: bool) -> tuple[np.ndarray, list, FelController]:
+    """Fixate a still light, then play a hold that drifts at 10 mrad/s for 10 s."""
+    c = FelController(FelParams(joint="vergence_right", playback_reflex=playback_reflex), mode="linear")
+    eye = tp.ToyEye()
+    light = math.radians(5.0)
+    tp.run(c, lambda t: light, 150, eye=eye)  # the reflex alone fixates it
+    c.set_mode("adaptive")
+    start = 150
+    c.play(Prototype(t=0, frame=start, joint="vergence_right", class_id=3, kind="velocity",
+                     values=[0.01] * 300, yield_px=20.0))
+    errors, steps = np.full(300, np.nan), []
+    for k in range(start, start + 300):
+        e = eye.pixel_error(light)
+        errors[k - start] = e
+        step = c.step(JointInput(frame=k, t=eye.t, seen=True, error=(e, 0.0), q=eye.q, qdot=eye.qdot))
+        steps.append(step)
+        eye.submit(step.kind, step.value)
+        eye.advance()
+    return errors, steps, c
+
+
+def test_a_drifting_hold_yields_to_learning_without_the_reflex_under_it():
+    errors, steps, _ = _hold_on_a_still_light(playback_reflex=False)
+    played = [s.u_fb == 0.0 and s.kind == "velocity" for s in steps]
+    yielded = played.index(False)  # the hold gave way once the drift took the light 20 px off
+    assert 5 < yielded < 150 and np.abs(errors[yielded - 3:yielded + 1]).max() > 20.0
+    assert any(s.learned for s in steps[yielded:])  # and the joint learns again
+
+
+def test_the_reflex_under_a_hold_keeps_the_light_fixated_and_learning_gated():
+    errors, steps, c = _hold_on_a_still_light(playback_reflex=True)
+    assert all(s.kind == "velocity" and not s.learned for s in steps)  # the whole hold played
+    assert np.abs(errors[30:]).max() < 3.0, np.abs(errors).max()  # the reflex takes out the drift
+    assert all(s.u_nn == 0.01 for s in steps)  # the prototype's part is reported as u_nn
+    assert any(s.u_fb != 0.0 for s in steps)
+    # An unseen target gives the reflex nothing to say: the prototype alone plays.
+    c.play(Prototype(t=0, frame=500, joint="vergence_right", class_id=3, kind="velocity", values=[0.02] * 3))
+    step = c.step(JointInput(frame=500, t=500 / 30, seen=False, q=0.0))
+    assert (step.kind, step.value, step.u_fb) == ("velocity", 0.02, 0.0)
