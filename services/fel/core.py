@@ -157,9 +157,9 @@ class FelParams(Params):
                            "release, a flash's onset), judges the same error again and is not credited. Off "
                            "by default until the committed report is made with it (docs/robustness)")
     playback_reflex: bool = Field(
-        False, description="keep the reflex on under a memory prototype: the prototype stands for the learned "
-                           "part of the command (u_nn), the reflex still corrects what the image shows; "
-                           "learning stays gated")
+        True, description="the reflex stays on under a memory prototype: the prototype stands for the learned "
+                          "part of the command (u_nn), the reflex still corrects what the image shows; "
+                          "learning stays gated (off: the prototype alone drives the joint)")
     seed: int = 0
 
     def learning_step(self) -> float:

@@ -173,7 +173,8 @@ def test_prototype_playback_then_resume():
                      frames_per_sample=2))
     kinds = [c.step(inp(k)) for k in range(8, 16)]
     assert [s.kind for s in kinds[:2]] == ["position"] * 2  # adaptive until the prototype's frame
-    assert [s.value for s in kinds[2:6]] == [0.5, 0.5, -0.5, -0.5]
+    assert [s.u_nn for s in kinds[2:6]] == [0.5, 0.5, -0.5, -0.5]  # the prototype, in the network's place
+    assert all(s.value == pytest.approx(s.u_nn + s.u_fb) for s in kinds[2:6])  # plus the reflex
     assert all(not s.learned for s in kinds[2:6])
     assert c.mode == "adaptive"
     with pytest.raises(ValueError, match="prototype for"):

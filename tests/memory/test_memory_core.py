@@ -69,7 +69,8 @@ def test_a_prototype_drives_a_controller_in_playback_then_it_resumes():
     for k in range(proto.frame - 2, proto.frame + len(proto.values) + 2):  # (an error it tolerates)
         steps.append(ctl.step(JointInput(frame=k, t=k / 30, seen=True, error=(5.0, 0.0), q=0.0)))
     played = [s for s in steps if s.kind == "velocity"]
-    assert [s.value for s in played] == proto.values
+    assert [s.u_nn for s in played] == proto.values  # the prototype in the network's place
+    assert all(s.value == pytest.approx(s.u_nn + s.u_fb) and s.u_fb != 0.0 for s in played)  # and the reflex
     assert not any(s.learned for s in played)  # learning gated while the prototype plays
     assert steps[0].kind == "position" and steps[-1].kind == "position" and ctl.mode == "adaptive"
     integrated = np.cumsum(proto.values) / 30
@@ -175,7 +176,7 @@ def test_a_playback_yields_when_the_target_reappears_or_moves_otherwise():
               + [(k, True, 40.0) for k in range(start + 10, start + 14)])
     steps = _played(protos, frames)
     assert [s.kind for s in steps] == ["position"] * 2 + ["velocity"] * 10 + ["position"] * 4
-    assert [s.value for s in steps[2:12]] == values[:10]
+    assert [s.u_nn for s in steps[2:12]] == values[:10]
     # the next gesture appears before the prototype's frame: it never plays
     frames = ([(k, False, 0.0) for k in range(end + 1, start - 3)]
               + [(k, True, 40.0) for k in range(start - 3, start + 5)])
