@@ -281,6 +281,8 @@ def cmd_stability(args: argparse.Namespace) -> int:
     from . import report
     from .stability import PHASES_FILE, figure, markdown, run_stability
 
+    if args.seeds is None:
+        args.seeds = 2 if args.quick else 5
     if args.seeds < 1:
         raise EscherError(f"--seeds must be at least 1, got {args.seeds}")
     out = Path(args.out or Path("reports") / datetime.now().strftime("stability_%Y%m%d_%H%M%S"))
@@ -371,7 +373,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("stability", help="the memory's long-term stability experiment (phases a, b, c; "
                                          "with and without the memory)")
     p.add_argument("--quick", action="store_true", help="shorter phases")
-    p.add_argument("--seeds", type=int, default=2, help="seeds to run (default 2)")
+    p.add_argument("--seeds", type=int, help="seeds to run (default 5, or 2 with --quick)")
     p.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--out", help="output folder (default reports/stability_<date>_<time>)")
     p.add_argument("--port", type=int, help="router port (default: a free one)")
