@@ -37,7 +37,8 @@ outdoes its reflex (``learned_gain_max``): the eyes are the fast loop.
 
 Modes: ``held`` (frozen), ``linear`` (reflex only: the paper's reference eye),
 ``adaptive`` (reflex + network, learning), ``fixed`` (reflex + network, no learning),
-``playback`` (a memory prototype plays through the joint; learning is gated). A
+``playback`` (a memory prototype plays through the joint in the network's place, the
+reflex under it unless ``playback_reflex`` is off; learning is gated). A
 prototype waits for its frame while the joint goes on as it was (it is dropped if the
 target reappears first), and from its second frame yields to tracking when the target
 reappears after a blank or the joint's image error exceeds the prototype's
