@@ -26,6 +26,7 @@ from __future__ import annotations
 import importlib
 import os
 import re
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -198,6 +199,11 @@ class Registry:
     def __init__(self) -> None:
         self._specs: dict[str, ServiceSpec] = {}
         self._loaded = False
+        # Threads may ask at once (`escher reproduce --jobs`): one loads, the others wait for
+        # it; the loading thread asking again while it loads (a service module that looks
+        # at the registry) sees what is loaded so far.
+        self._lock = threading.RLock()
+        self._loading = False
 
     def register(self, spec: ServiceSpec) -> ServiceSpec:
         known = self._specs.get(spec.name)
@@ -209,11 +215,18 @@ class Registry:
     def _load(self) -> None:
         if self._loaded:
             return
-        self._loaded = True
-        for point in entry_points(group=GROUP):
-            self.register(_checked(point.load(), point.value))
-        for item in filter(None, (part.strip() for part in os.environ.get(ENV, "").split(","))):
-            self.register(_checked(load_object(item), item))
+        with self._lock:
+            if self._loaded or self._loading:
+                return
+            self._loading = True
+            try:
+                for point in entry_points(group=GROUP):
+                    self.register(_checked(point.load(), point.value))
+                for item in filter(None, (part.strip() for part in os.environ.get(ENV, "").split(","))):
+                    self.register(_checked(load_object(item), item))
+            finally:
+                self._loading = False
+                self._loaded = True
 
     def __iter__(self) -> Iterator[ServiceSpec]:
         self._load()

@@ -25,6 +25,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -174,11 +175,50 @@ def run(stack: Mapping[str, Any] | Path, folder: Path, *, exit_code_from: str, l
     makes the launcher kill its services at once; a launcher that does not stop is killed,
     and ``escher down`` then stops what it left."""
     launcher = launch(stack, folder, "--exit-code-from", exit_code_from, log=log, env=env)
+    with _LIVE_LOCK:
+        _LIVE.append(launcher)
     try:
         return launcher.wait(timeout)
     except BaseException:
         launcher.stop()
         raise
+    finally:
+        with _LIVE_LOCK:
+            _LIVE.remove(launcher)
+
+
+# The foreground launchers :func:`run` is waiting for, in any thread: runs side by side
+# each wait in a thread of their own, and only the main thread hears a Ctrl-C.
+_LIVE: list[Launcher] = []
+_LIVE_LOCK = threading.Lock()
+
+
+def stop_all(wait: float = 120.0) -> None:
+    """Stop every launcher that :func:`run` is waiting for (from any thread), together: each
+    is asked to stop its stack (SIGTERM) at once, then all are waited for, as
+    :func:`stop_launcher` does for one (a Ctrl-C meanwhile forces them all; one still
+    there after ``wait`` s is killed, and ``escher down`` stops what it left). Their
+    :func:`run` calls then return the launchers' codes (128 + the signal's number)."""
+    with _LIVE_LOCK:
+        launchers = [x for x in _LIVE if x.process.poll() is None]
+    for launcher in launchers:
+        launcher.process.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + wait
+    left = list(launchers)
+    while left and time.monotonic() < deadline:
+        try:
+            left[0].process.wait(timeout=max(0.0, min(0.5, deadline - time.monotonic())))
+        except KeyboardInterrupt:
+            for launcher in left:
+                if launcher.process.poll() is None:
+                    launcher.process.send_signal(signal.SIGINT)  # a second signal while stopping: forced
+        except subprocess.TimeoutExpired:
+            pass
+        left = [x for x in left if x.process.poll() is None]
+    for launcher in left:
+        launcher.process.kill()
+        launcher.process.wait()
+        launcher.stack.down()
 
 
 def stop_launcher(launcher: subprocess.Popen[bytes], stack: Stack, wait: float = 120.0) -> None:

@@ -20,11 +20,11 @@ from typing import TYPE_CHECKING
 
 from escher.argtypes import output_folder
 from escher.errors import EscherError
-from escher.launch.harness import free_port
 
 # The experiment's modules (the simulator among them) are imported by the commands that
 # use them, not here: every `escher` command builds this parser.
 if TYPE_CHECKING:
+    from .jobs import Job
     from .plan import Run
 
 
@@ -108,6 +108,16 @@ def _learners(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number of runs at once, at least 1, got {text!r}")
+    return value
+
+
 def _extra(text: str) -> str:
     from .plan import EXTRAS
 
@@ -149,9 +159,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         variant = Variant(head, datasheet, learners, extras, credit_once)  # a bad head file: one line
     out = output_folder(Path(args.out or Path("reports") / datetime.now().strftime("reproduce_%Y%m%d_%H%M%S")),
                         "report folder")
-    from .memory_report import run_memory_experiments
+    from .jobs import Schedule, default_jobs
     from .plan import plan
-    from .stack import RunInterrupted, execute
+    from .stack import RunInterrupted
 
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     plans = {seed: plan(seed, args.quick, **(variant or Variant()).plan_args()) for seed in seeds}
@@ -165,45 +175,81 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     commit = _commit()
     (out / "plan.json").write_text(json.dumps(doc, indent=1))
     (out / "commit.txt").write_text(f"{commit or 'unknown'}\n")
-    port = args.port or free_port()
-    todo: list[tuple[int, Run | None]] = [
-        (seed, run) for seed in seeds for run in plans[seed] if not args.only or run.name in args.only]
-    if memory:
-        todo += [(seed, None) for seed in seeds]  # the memory experiments (§4), per seed
+    jobs = reproduce_jobs(out, seeds, plans, args.quick, memory, args.only)
     started = time.monotonic()
-    i, what = 0, "the first run"
+    schedule = Schedule(jobs, slots=args.jobs or default_jobs(), port=args.port,
+                        on_start=lambda done, label: _progress(done, len(jobs), label, started))
     previous = signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as Ctrl-C does
     try:
-        for i, (seed, run) in enumerate(todo):
-            what = f"seed {seed} {run.name if run else 'memory (3 runs)'}"
-            _progress(i, len(todo), what, started)
-            if run is None:
-                run_memory_experiments(out, seed, args.quick, port)
-                continue
-            resume = out / f"seed{seed}" / "checkpoints" / run.resume_from if run.resume_from else None
-            execute(run, _run_dir(out, seed, run), port, f"s{seed}-{run.name.replace('_', '-')}",
-                    out / f"seed{seed}" / "checkpoints" / run.name, resume=resume)
+        schedule.run()
     except (KeyboardInterrupt, RunInterrupted) as exc:
         # Every run's stack is stopped by then (the harness waits for its launcher), and
         # nothing is scored: a report from runs cut short would look like a result.
         why = str(exc) if isinstance(exc, RunInterrupted) else \
             f"interrupted{f' by {exc}' if str(exc) else ''}"
+        what = ", ".join(schedule.running) or "the first run"
         sys.stderr.write(("\n" if sys.stderr.isatty() else "") +
                          f"escher reproduce: {why} (during {what}); its processes are stopped; no "
-                         f"report written ({i} of {len(todo)} complete in {out})\n")
+                         f"report written ({schedule.done} of {len(jobs)} complete in {out})\n")
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
-    _progress(len(todo), len(todo), "scoring", started)
+    _progress(len(jobs), len(jobs), "scoring", started)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
     if args.only:
-        print(f"ran {len(todo)} runs into {out}; `escher analyze {out}` scores a complete report")
+        print(f"ran {len(jobs)} runs into {out}; `escher analyze {out}` scores a complete report")
         return 0
     summary = analyze_report(out, wall_s=time.monotonic() - started)
     print(f"report: {out / 'report.md'}")
     _print_headline(summary)
     return 0
+
+
+def reproduce_jobs(out: Path, seeds: list[int], plans: dict[int, list[Run]], quick: bool, memory: bool,
+                   only: list[str] | None) -> list[Job]:
+    """Every run of the reproduction as a :class:`.jobs.Job`: each seed's gaze runs (``only``:
+    those named), then, with ``memory``, each seed's memory runs; each waits for the run
+    it resumes from, if that run is one of them (``--only``: an earlier reproduction's)."""
+    from .jobs import Job
+    from .memory_plan import memory_plan
+    from .memory_stack import execute_memory
+    from .stack import execute
+
+    jobs: list[Job] = []
+    for seed in seeds:
+        ck = out / f"seed{seed}" / "checkpoints"
+        for run in plans[seed]:
+            if only and run.name not in only:
+                continue
+
+            def gaze(port: int, run: Run = run, seed: int = seed, ck: Path = ck) -> object:
+                resume = ck / run.resume_from if run.resume_from else None
+                return execute(run, _run_dir(out, seed, run), port, f"s{seed}-{run.name.replace('_', '-')}",
+                               ck / run.name, resume=resume)
+
+            jobs.append(Job(f"{seed}/{run.name}", f"seed {seed} {run.name}", run.duration_s, gaze,
+                            _after(seed, run.resume_from, only)))
+    for seed in seeds if memory else ():
+        ck = out / f"seed{seed}" / "checkpoints"
+        for mr in memory_plan(seed, quick):
+
+            def remember(port: int, mr=mr, seed: int = seed, ck: Path = ck) -> object:  # noqa: ANN001
+                resume = ck / mr.run.resume_from if mr.run.resume_from else None
+                return execute_memory(mr, out / f"seed{seed}" / mr.name, port,
+                                      f"s{seed}-{mr.name.replace('_', '-')}", ck / mr.name, resume=resume)
+
+            jobs.append(Job(f"{seed}/{mr.name}", f"seed {seed} {mr.name}", mr.run.scenario.duration_s, remember,
+                            f"{seed}/{mr.run.resume_from}" if mr.run.resume_from else None))
+    return jobs
+
+
+def _after(seed: int, resume_from: str | None, only: list[str] | None) -> str | None:
+    """The job a gaze run waits for: the run it resumes from, unless ``--only`` leaves that
+    run out (it resumes an earlier reproduction's checkpoints then)."""
+    if resume_from is None or (only and resume_from not in only):
+        return None
+    return f"{seed}/{resume_from}"
 
 
 def analyze_report(out: Path, wall_s: float | None = None) -> dict:
@@ -279,7 +325,9 @@ def cmd_stability(args: argparse.Namespace) -> int:
     """Run the stability experiment's phases for each seed, with and without the memory,
     and write ``stability.json`` (per seed and arm: error in (c) / end of (a), the curve)."""
     from . import report
-    from .stability import PHASES_FILE, figure, markdown, run_stability
+    from .jobs import Schedule, default_jobs
+    from .stability import PHASES_FILE, figure, markdown, score_stability, stability_jobs
+    from .stack import RunInterrupted
 
     if args.seeds is None:
         args.seeds = 2 if args.quick else 5
@@ -287,9 +335,29 @@ def cmd_stability(args: argparse.Namespace) -> int:
         raise EscherError(f"--seeds must be at least 1, got {args.seeds}")
     out = Path(args.out or Path("reports") / datetime.now().strftime("stability_%Y%m%d_%H%M%S"))
     out.mkdir(parents=True, exist_ok=True)
+    seeds = list(range(args.seed0, args.seed0 + args.seeds))
+    jobs = [job for seed in seeds for job in stability_jobs(out, seed, args.quick)]
+    started = time.monotonic()
+    schedule = Schedule(jobs, slots=args.jobs or default_jobs(), port=args.port,
+                        on_start=lambda done, label: _progress(done, len(jobs), label, started))
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as Ctrl-C does
+    try:
+        schedule.run()
+    except (KeyboardInterrupt, RunInterrupted) as exc:
+        why = str(exc) if isinstance(exc, RunInterrupted) else \
+            f"interrupted{f' by {exc}' if str(exc) else ''}"
+        sys.stderr.write(("\n" if sys.stderr.isatty() else "") +
+                         f"escher stability: {why} (during {', '.join(schedule.running) or 'the first run'}); "
+                         f"its processes are stopped; nothing scored ({schedule.done} of {len(jobs)} runs "
+                         f"complete in {out})\n")
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if sys.stderr.isatty():
+        sys.stderr.write("\n")
     results = {}
-    for seed in range(args.seed0, args.seed0 + args.seeds):
-        results[str(seed)] = run_stability(out, seed, args.quick, args.port or free_port())
+    for seed in seeds:
+        results[str(seed)] = score_stability(out, seed)
         for arm, r in results[str(seed)].items():
             print(f"seed {seed}, {arm}: error in (c) / end of (a) {report._fmt(r['c_over_end_of_a'])}")
     (out / "stability.json").write_text(json.dumps(report.jsonable(
@@ -367,7 +435,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--credit-once", action="store_true",
                    help="the radial learner credits one output per encoder reading (FelParams."
                         "radial_credit_once; docs/robustness): not yet the default")
-    p.add_argument("--port", type=int, help="router port (default: a free one)")
+    p.add_argument("--jobs", type=_jobs, metavar="N",
+                   help="runs at once (default: half the usable cores, at least 2; lockstep runs give the "
+                        "same results however many share the machine)")
+    p.add_argument("--port", type=int, help="router port of the first run at once (the next ones: port + 1, "
+                                            "...; default: a free one for each run)")
     p.set_defaults(func=_reproduce_defaults)
 
     p = sub.add_parser("stability", help="the memory's long-term stability experiment (phases a, b, c; "
@@ -376,7 +448,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seeds", type=int, help="seeds to run (default 5, or 2 with --quick)")
     p.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--out", help="output folder (default reports/stability_<date>_<time>)")
-    p.add_argument("--port", type=int, help="router port (default: a free one)")
+    p.add_argument("--jobs", type=_jobs, metavar="N",
+                   help="runs at once (default: half the usable cores, at least 2; the two arms of a seed "
+                        "and the seeds go side by side, each phase after the one it resumes)")
+    p.add_argument("--port", type=int, help="router port of the first run at once (the next ones: port + 1, "
+                                            "...; default: a free one for each run)")
     p.set_defaults(func=cmd_stability)
 
     p = sub.add_parser("analyze", help="recompute a report's figures from its recordings")

@@ -1,9 +1,9 @@
-"""The memory part of ``escher reproduce``: run the memory runs, score them, write a section.
+"""The memory part of ``escher reproduce``: score the memory runs, write a section.
 
-``run_memory_experiments(out, seed, quick, port)`` runs :func:`.memory_plan.memory_plan`
-through the real stack into ``out/seed<seed>/<run>/`` and returns the metrics;
-``memory_report(out, seed)`` recomputes the metrics and figures from the recordings
-(and the memory's saved map) alone and returns ``(markdown, figure names, metrics)``.
+``escher reproduce`` runs :func:`.memory_plan.memory_plan` through the real stack into
+``out/seed<seed>/<run>/`` (:func:`.cli.reproduce_jobs`); ``memory_report(out, seed)``
+computes the metrics and figures from the recordings (and the memory's saved map) alone
+and returns ``(markdown, figure names, metrics)``.
 """
 
 from __future__ import annotations
@@ -15,8 +15,7 @@ import numpy as np
 from escher.schemas.messages import JOINTS
 
 from . import memory_score as ms
-from .memory_plan import memory_plan
-from .memory_stack import STATE, execute_memory
+from .memory_stack import STATE
 
 GOALS = {  # section, metric, label, paper, goal, comparison
     "rows": [
@@ -44,16 +43,6 @@ QUICK_GOALS = {("recognition", "gestures"): 8.0}  # quick runs: at least 8 held-
 
 def _dir(out: Path, seed: int, name: str) -> Path:
     return out / f"seed{seed}" / name
-
-
-def run_memory_experiments(out: Path, seed: int, quick: bool, port: int) -> dict:
-    """Run every memory run of ``seed`` through the real stack, then score them."""
-    for mr in memory_plan(seed, quick):
-        ck = out / f"seed{seed}" / "checkpoints"
-        resume = ck / mr.run.resume_from if mr.run.resume_from else None
-        execute_memory(mr, _dir(out, seed, mr.name), port, f"s{seed}-{mr.name.replace('_', '-')}",
-                       ck / mr.name, resume=resume)
-    return score_memory(out, seed)
 
 
 def score_memory(out: Path, seed: int) -> dict:

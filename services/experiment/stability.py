@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import yaml
@@ -28,6 +28,9 @@ from escher.services.plant.stimuli import Scenario
 
 from .memory_plan import MemoryRun
 from .plan import ADAPTIVE, HELD, Run, _joints
+
+if TYPE_CHECKING:
+    from .jobs import Job
 
 PHASES_FILE = Path(__file__).with_name("stability.yaml")
 ARMS = ("memory", "none")
@@ -70,16 +73,25 @@ def stability_plan(seed: int, quick: bool = False, path: Path = PHASES_FILE) -> 
     return out
 
 
-def run_stability(out: Path, seed: int, quick: bool, port: int) -> dict:
+def stability_jobs(out: Path, seed: int, quick: bool) -> list[Job]:
+    """The runs of one seed, both arms, as :class:`.jobs.Job`: each phase after the one it
+    resumes, so the two arms can go side by side (``escher stability --jobs``)."""
+    from .jobs import Job
     from .memory_stack import execute_memory
 
     ck = out / f"seed{seed}" / "checkpoints"
+    jobs = []
     for runs in stability_plan(seed, quick).values():
         for mr in runs:
-            resume = ck / mr.run.resume_from if mr.run.resume_from else None
-            execute_memory(mr, out / f"seed{seed}" / mr.name, port, f"s{seed}-{mr.name.replace('_', '-')}",
-                           ck / mr.name, resume=resume)
-    return score_stability(out, seed)
+
+            def start(port: int, mr: MemoryRun = mr) -> object:
+                resume = ck / mr.run.resume_from if mr.run.resume_from else None
+                return execute_memory(mr, out / f"seed{seed}" / mr.name, port,
+                                      f"s{seed}-{mr.name.replace('_', '-')}", ck / mr.name, resume=resume)
+
+            jobs.append(Job(f"{seed}/{mr.name}", f"seed {seed} {mr.name}", mr.run.duration_s, start,
+                            f"{seed}/{mr.run.resume_from}" if mr.run.resume_from else None))
+    return jobs
 
 
 def gesture_errors(data) -> list[float]:

@@ -117,3 +117,36 @@ def test_two_services_may_not_share_a_name():
     other = ServiceSpec(name="thermometer", module="elsewhere", summary="another")
     with pytest.raises(Exception, match="registered twice"):
         registry.register(other)
+
+
+def test_threads_that_ask_the_registry_at_once_all_see_every_service(monkeypatch):
+    """`escher reproduce --jobs` composes runs in threads: one whose question came while
+    another thread was loading the entry points once saw no service at all."""
+    import threading
+
+    from escher import spec as spec_module
+
+    real = spec_module.entry_points
+    loading, go_on = threading.Event(), threading.Event()
+
+    def slow_entry_points(group: str):
+        loading.set()
+        assert go_on.wait(10)
+        return real(group=group)
+
+    monkeypatch.setattr(spec_module, "entry_points", slow_entry_points)
+    registry = Registry()
+    first: list[list[str]] = []
+    loader = threading.Thread(target=lambda: first.append(registry.names()))
+    loader.start()
+    assert loading.wait(10)
+    second: list[list[str]] = []
+    asker = threading.Thread(target=lambda: second.append(registry.names()))
+    asker.start()
+    asker.join(0.5)
+    waited = asker.is_alive()
+    go_on.set()
+    loader.join(10)
+    assert waited, f"the second thread did not wait for the loading one (it saw {second})"
+    asker.join(10)
+    assert first == second and "fel" in first[0] and "plant" in first[0]

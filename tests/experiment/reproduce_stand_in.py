@@ -1,7 +1,7 @@
 """``escher reproduce`` with every run's stack replaced by stand-ins (for the interrupt tests).
 
-``python reproduce_stand_in.py OUT RUNS``: ``escher reproduce --quick --no-memory --out OUT``
-over the first RUNS runs of the quick plan, each run's stack two processes of the real
+``python reproduce_stand_in.py OUT RUNS [JOBS]``: ``escher reproduce --quick --no-memory --out OUT
+--jobs JOBS`` (default 1) over the first RUNS runs of the quick plan, each run's stack two processes of the real
 launcher: ``slow`` (starts first, takes a second to stop on SIGTERM, as a controller that
 saves its weights does) and ``plant`` (creates ``run.mcap`` and runs until it is stopped,
 so a run never ends by itself). Scoring is replaced by writing ``report.md``.
@@ -40,6 +40,7 @@ def main(argv: list[str]) -> int:
     if argv[0] == "slow":
         return _slow(argv[1], argv[2])
     out, count = argv[0], int(argv[1])
+    jobs = argv[2] if len(argv) > 2 else "1"
     from escher import cli
     from escher.services.experiment import cli as experiment_cli
     from escher.services.experiment import plan as plan_module
@@ -64,7 +65,7 @@ def main(argv: list[str]) -> int:
     plan_module.plan = lambda seed, quick=False, **variant: real_plan(seed, quick, **variant)[:count]
     stack_module.compose = compose
     experiment_cli.analyze_report = analyze
-    return cli.main(["reproduce", "--quick", "--no-memory", "--out", out, "--port", "7447"])
+    return cli.main(["reproduce", "--quick", "--no-memory", "--out", out, "--port", "7447", "--jobs", jobs])
 
 
 if __name__ == "__main__":

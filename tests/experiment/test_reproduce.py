@@ -157,19 +157,26 @@ def test_analyze_of_the_committed_sample_is_repeatable():
 
 
 def test_only_memory_reruns_the_memory_runs_alone_and_plans_them(tmp_path, monkeypatch):
-    """`escher reproduce --only memory` runs each seed's memory experiments and no gaze run,
-    and writes the whole plan (memory included) for `escher analyze`."""
+    """`escher reproduce --only memory` runs each seed's memory runs and no gaze run, each
+    read-only run after the training run it resumes, and writes the whole plan (memory
+    included) for `escher analyze`."""
     import argparse
 
-    from escher.services.experiment import cli, memory_report, stack
+    from escher.services.experiment import cli, memory_stack, stack
+    from escher.services.experiment.memory_plan import memory_plan
 
     ran = []
-    monkeypatch.setattr(memory_report, "run_memory_experiments", lambda out, seed, quick, port: ran.append(seed))
+    monkeypatch.setattr(memory_stack, "execute_memory",
+                        lambda mr, run_dir, *a, **k: ran.append(f"{run_dir.parent.name}/{mr.name}"))
     monkeypatch.setattr(stack, "execute", lambda *a, **k: pytest.fail("a gaze run was started"))
     args = argparse.Namespace(seeds=2, seed0=3, quick=True, out=str(tmp_path), only=["memory"], no_memory=False,
-                              port=7447)
+                              port=7447, jobs=2)
     assert cli.cmd_reproduce(args) == 0
-    assert ran == [3, 4]
+    planned = [f"seed{s}/{mr.name}" for s in (3, 4) for mr in memory_plan(s, quick=True)]
+    assert sorted(ran) == sorted(planned)
+    for seed in (3, 4):
+        assert ran.index(f"seed{seed}/memory_train") < min(ran.index(f"seed{seed}/{n}")
+                                                           for n in ("memory_recall", "memory_none"))
     doc = json.loads((tmp_path / "plan.json").read_text())
     assert doc == json.loads(json.dumps(cli.plan_document([3, 4], quick=True, memory=True)))
     with pytest.raises(Exception, match="unknown runs"):

@@ -38,7 +38,7 @@ def _ours(ident: str) -> list[int]:
     return found
 
 
-def _start(tmp_path: Path, runs: int, ignore_sigint: bool = False):
+def _start(tmp_path: Path, runs: int, ignore_sigint: bool = False, jobs: int = 1):
     ident = f"t{uuid.uuid4().hex[:10]}"
     log = tmp_path / "stand-in.log"
     env = {**os.environ, "STAND_IN_LOG": str(log), "STAND_IN_ID": ident}
@@ -54,7 +54,7 @@ def _start(tmp_path: Path, runs: int, ignore_sigint: bool = False):
         if ignore_sigint:  # as a job started with `&` from a script
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 
-    proc = subprocess.Popen([sys.executable, str(STAND_IN), str(tmp_path / "out"), str(runs)],
+    proc = subprocess.Popen([sys.executable, str(STAND_IN), str(tmp_path / "out"), str(runs), str(jobs)],
                             env=env, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True,  # its own group: a terminal's
                             preexec_fn=as_a_terminal_starts_it)
@@ -127,5 +127,32 @@ def test_a_run_whose_launcher_is_stopped_is_not_counted_when_reproduce_ignores_s
         assert said and run in said[0] and "not counted" in said[0], err
         assert "Traceback" not in err, err
         assert _ours(ident) == []
+    finally:
+        _stop(proc, ident)
+
+
+@pytest.mark.timeout(300)
+def test_ctrl_c_stops_every_run_in_flight_when_runs_go_side_by_side(tmp_path):
+    """With --jobs 2 the first and third runs of the plan go together (the second resumes
+    the first, so it waits): a Ctrl-C stops both stacks, names both and starts nothing."""
+    proc, ident, lines = _start(tmp_path, runs=3, jobs=2)
+    try:
+        both = lambda: sum(x.startswith("plant ") and x.endswith(" started") for x in lines()) == 2  # noqa: E731
+        poll_until(both, 120, "two runs' plants to start")
+        running = sorted(x.split()[1] for x in lines() if x.startswith("plant "))
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            _, err = proc.communicate(timeout=150)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"reproduce did not stop after Ctrl-C:\n{_what_is_left(tmp_path, ident, lines())}")
+        assert proc.returncode == 130, err
+        assert _ours(ident) == [], f"processes left behind: {lines()}"
+        for run in running:
+            assert f"slow {run} stopped" in lines() and f"plant {run} stopped" in lines(), lines()
+        said = [x for x in err.splitlines() if x.startswith("escher reproduce:")]
+        assert said and "interrupted" in said[0] and all(f"seed 0 {run}" in said[0] for run in running), err
+        assert "0 of 3 complete" in said[0], err
+        assert "Traceback" not in err, err
+        assert len({x.split()[1] for x in lines() if x.startswith("plant ")}) == 2, "a third run started"
     finally:
         _stop(proc, ident)
