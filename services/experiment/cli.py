@@ -25,6 +25,7 @@ from escher.errors import EscherError
 # use them, not here: every `escher` command builds this parser.
 if TYPE_CHECKING:
     from .jobs import Job
+    from .memory_plan import MemoryRun
     from .plan import Run
 
 
@@ -159,9 +160,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         variant = Variant(head, datasheet, learners, extras, credit_once)  # a bad head file: one line
     out = output_folder(Path(args.out or Path("reports") / datetime.now().strftime("reproduce_%Y%m%d_%H%M%S")),
                         "report folder")
-    from .jobs import Schedule, default_jobs
     from .plan import plan
-    from .stack import RunInterrupted
 
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     plans = {seed: plan(seed, args.quick, **(variant or Variant()).plan_args()) for seed in seeds}
@@ -177,23 +176,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     (out / "commit.txt").write_text(f"{commit or 'unknown'}\n")
     jobs = reproduce_jobs(out, seeds, plans, args.quick, memory, args.only)
     started = time.monotonic()
-    schedule = Schedule(jobs, slots=args.jobs or default_jobs(), port=args.port,
-                        on_start=lambda done, label: _progress(done, len(jobs), label, started))
-    previous = signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as Ctrl-C does
-    try:
-        schedule.run()
-    except (KeyboardInterrupt, RunInterrupted) as exc:
-        # Every run's stack is stopped by then (the harness waits for its launcher), and
-        # nothing is scored: a report from runs cut short would look like a result.
-        why = str(exc) if isinstance(exc, RunInterrupted) else \
-            f"interrupted{f' by {exc}' if str(exc) else ''}"
-        what = ", ".join(schedule.running) or "the first run"
-        sys.stderr.write(("\n" if sys.stderr.isatty() else "") +
-                         f"escher reproduce: {why} (during {what}); its processes are stopped; no "
-                         f"report written ({schedule.done} of {len(jobs)} complete in {out})\n")
+    if not run_jobs("reproduce", jobs, args, out, "no report written", started):
         return 130
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     _progress(len(jobs), len(jobs), "scoring", started)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
@@ -204,6 +188,34 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(f"report: {out / 'report.md'}")
     _print_headline(summary)
     return 0
+
+
+def run_jobs(command: str, jobs: list[Job], args: argparse.Namespace, out: Path, nothing: str,
+             started: float) -> bool:
+    """Run ``jobs`` ``args.jobs`` at a time (:class:`.jobs.Schedule`), a progress line as each
+    starts; True once all are done. Interrupted (Ctrl-C, SIGTERM, or a run's launcher
+    stopped by a signal): every run's stack is stopped by then (the harness waits for its
+    launcher), one line says so and which runs were going, and False. Nothing is scored
+    then: results from runs cut short would look like results."""
+    from .jobs import Schedule, default_jobs
+    from .stack import RunInterrupted
+
+    schedule = Schedule(jobs, slots=args.jobs or default_jobs(), port=args.port,
+                        on_start=lambda done, label: _progress(done, len(jobs), label, started))
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as Ctrl-C does
+    try:
+        schedule.run()
+        return True
+    except (KeyboardInterrupt, RunInterrupted) as exc:
+        why = str(exc) if isinstance(exc, RunInterrupted) else \
+            f"interrupted{f' by {exc}' if str(exc) else ''}"
+        sys.stderr.write(("\n" if sys.stderr.isatty() else "") +
+                         f"escher {command}: {why} (during {', '.join(schedule.running) or 'the first run'}); "
+                         f"its processes are stopped; {nothing} ({schedule.done} of {len(jobs)} complete in "
+                         f"{out})\n")
+        return False
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def reproduce_jobs(out: Path, seeds: list[int], plans: dict[int, list[Run]], quick: bool, memory: bool,
@@ -234,7 +246,7 @@ def reproduce_jobs(out: Path, seeds: list[int], plans: dict[int, list[Run]], qui
         ck = out / f"seed{seed}" / "checkpoints"
         for mr in memory_plan(seed, quick):
 
-            def remember(port: int, mr=mr, seed: int = seed, ck: Path = ck) -> object:  # noqa: ANN001
+            def remember(port: int, mr: MemoryRun = mr, seed: int = seed, ck: Path = ck) -> object:
                 resume = ck / mr.run.resume_from if mr.run.resume_from else None
                 return execute_memory(mr, out / f"seed{seed}" / mr.name, port,
                                       f"s{seed}-{mr.name.replace('_', '-')}", ck / mr.name, resume=resume)
@@ -325,9 +337,7 @@ def cmd_stability(args: argparse.Namespace) -> int:
     """Run the stability experiment's phases for each seed, with and without the memory,
     and write ``stability.json`` (per seed and arm: error in (c) / end of (a), the curve)."""
     from . import report
-    from .jobs import Schedule, default_jobs
     from .stability import PHASES_FILE, figure, markdown, score_stability, stability_jobs
-    from .stack import RunInterrupted
 
     if args.seeds is None:
         args.seeds = 2 if args.quick else 5
@@ -337,22 +347,8 @@ def cmd_stability(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     jobs = [job for seed in seeds for job in stability_jobs(out, seed, args.quick)]
-    started = time.monotonic()
-    schedule = Schedule(jobs, slots=args.jobs or default_jobs(), port=args.port,
-                        on_start=lambda done, label: _progress(done, len(jobs), label, started))
-    previous = signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops as Ctrl-C does
-    try:
-        schedule.run()
-    except (KeyboardInterrupt, RunInterrupted) as exc:
-        why = str(exc) if isinstance(exc, RunInterrupted) else \
-            f"interrupted{f' by {exc}' if str(exc) else ''}"
-        sys.stderr.write(("\n" if sys.stderr.isatty() else "") +
-                         f"escher stability: {why} (during {', '.join(schedule.running) or 'the first run'}); "
-                         f"its processes are stopped; nothing scored ({schedule.done} of {len(jobs)} runs "
-                         f"complete in {out})\n")
+    if not run_jobs("stability", jobs, args, out, "nothing scored", time.monotonic()):
         return 130
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
     results = {}
