@@ -48,10 +48,12 @@ class MemoryRun(BaseModel):
 
 def memory_plan(seed: int, quick: bool = False) -> list[MemoryRun]:
     """The memory runs of one seed, in the order they must run."""
-    # Quick: about 70 training gestures (kinds drawn at random: each kind about 17, enough
-    # for the map to separate the four) and at least 8 held out; full: about 155 and at
-    # least 20 held out (5.25 s each on average).
-    train_s, test_s = (180.0, 55.0) if quick else (400.0, 150.0)
+    # Quick: about 93 training gestures (kinds drawn at random: each kind about 23) and at
+    # least 8 held out; full: about 155 and at least 20 held out (5.25 s each on average).
+    # At 180 s (68-71 gestures) the map of quick seed 0 split the circular gestures in two
+    # (5 classes) and seed 1 flagged a kind never trained as novel in 52 % of its gestures;
+    # at 240 s every map of quick seeds 0-2 had the four kinds as its classes (docs/ARCHITECTURE.md).
+    train_s, test_s = (240.0, 55.0) if quick else (400.0, 150.0)
     joints = _joints(HELD, ADAPTIVE, ADAPTIVE, ADAPTIVE)
     base = Gestures(cycles=(1, 1), duration_s=(1.5, 2.5), amplitude_m=(0.1, 0.25), blank_s=(0.4, 0.7))
     train = Scenario(name="gestures_train", seed=seed, duration_s=train_s + 1, stimulus=base)

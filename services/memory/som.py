@@ -11,8 +11,10 @@ fixed number of gestures. Here, after ``n`` patterns,
 so the map orders itself quickly and stays plastic (a new kind of gesture still finds
 room on it) without forgetting what it knows (the floor is small). The learning rate's
 floor is 0.1: at 0.05, the quick reproduction's map (68 gestures) split the circular
-gestures into two classes; at 0.1, on the eight training runs replayed (quick seeds 0 to
-2, full seeds 0 to 4), every map has the four kinds as its classes, none separated worse.
+gestures into two classes; at 0.1, on the eight training runs replayed then (quick seeds 0
+to 2, full seeds 0 to 4), every map had the four kinds as its classes, none separated
+worse. The live quick run of later controllers split them again at 68 gestures; its
+training run is now 240 s long (docs/ARCHITECTURE.md).
 
 Emergent classes are read off the map automatically, by a hierarchical cut of its
 prototypes: the codebook vectors of units that won at least one remembered pattern are
