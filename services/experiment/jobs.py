@@ -26,8 +26,10 @@ def default_jobs() -> int:
     """Runs at once by default: half the usable cores, and at least two.
 
     A lockstep run keeps about 1.6 cores busy on its own (its processes wait for each other
-    in turn), so a second run fills the gaps: on 2 cores, two runs at once finish a quick
-    reproduction's runs in about 1/1.2 of the time of one after the other (docs/BENCHMARKS.md)."""
+    in turn), so a second run fills the gaps: on 2 cores, two runs at once finished a quick
+    reproduction's runs in 366 s against 437 s one after the other (docs/ARCHITECTURE.md).
+    Four at once on 2 cores did less: about 1.6 simulated seconds per wall second in all,
+    against about 1.9 for two (memory training runs, measured by hand)."""
     return max(2, len(os.sched_getaffinity(0)) // 2)
 
 
