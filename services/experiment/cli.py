@@ -25,7 +25,6 @@ from escher.errors import EscherError
 # use them, not here: every `escher` command builds this parser.
 if TYPE_CHECKING:
     from .jobs import Job
-    from .memory_plan import MemoryRun
     from .plan import Run
 
 
@@ -225,7 +224,7 @@ def reproduce_jobs(out: Path, seeds: list[int], plans: dict[int, list[Run]], qui
     it resumes from, if that run is one of them (``--only``: an earlier reproduction's)."""
     from .jobs import Job
     from .memory_plan import memory_plan
-    from .memory_stack import execute_memory
+    from .memory_stack import memory_jobs
     from .stack import execute
 
     jobs: list[Job] = []
@@ -243,16 +242,7 @@ def reproduce_jobs(out: Path, seeds: list[int], plans: dict[int, list[Run]], qui
             jobs.append(Job(f"{seed}/{run.name}", f"seed {seed} {run.name}", run.duration_s, gaze,
                             _after(seed, run.resume_from, only)))
     for seed in seeds if memory else ():
-        ck = out / f"seed{seed}" / "checkpoints"
-        for mr in memory_plan(seed, quick):
-
-            def remember(port: int, mr: MemoryRun = mr, seed: int = seed, ck: Path = ck) -> object:
-                resume = ck / mr.run.resume_from if mr.run.resume_from else None
-                return execute_memory(mr, out / f"seed{seed}" / mr.name, port,
-                                      f"s{seed}-{mr.name.replace('_', '-')}", ck / mr.name, resume=resume)
-
-            jobs.append(Job(f"{seed}/{mr.name}", f"seed {seed} {mr.name}", mr.run.scenario.duration_s, remember,
-                            f"{seed}/{mr.run.resume_from}" if mr.run.resume_from else None))
+        jobs += memory_jobs(out, seed, memory_plan(seed, quick))
     return jobs
 
 

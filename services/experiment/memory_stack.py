@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .memory_plan import MemoryRun
 from .stack import compose, head_files, launch, prepare
+
+if TYPE_CHECKING:
+    from .jobs import Job
 
 STATE = "memory.npz"
 
@@ -45,3 +49,22 @@ def execute_memory(mr: MemoryRun, run_dir: Path, port: int, head: str, checkpoin
     if mr.memory is not None and (checkpoints / STATE).is_file():
         shutil.copy2(checkpoints / STATE, run_dir / STATE)
     return recording
+
+
+def memory_jobs(out: Path, seed: int, runs: list[MemoryRun]) -> list[Job]:
+    """Memory runs of ``seed`` as :class:`.jobs.Job`, into ``out/seed<seed>/<run>/``: each
+    after the run it resumes (``escher reproduce`` and ``escher stability --jobs``)."""
+    from .jobs import Job
+
+    ck = out / f"seed{seed}" / "checkpoints"
+
+    def job(mr: MemoryRun) -> Job:
+        def start(port: int) -> object:
+            resume = ck / mr.run.resume_from if mr.run.resume_from else None
+            return execute_memory(mr, out / f"seed{seed}" / mr.name, port,
+                                  f"s{seed}-{mr.name.replace('_', '-')}", ck / mr.name, resume=resume)
+
+        return Job(f"{seed}/{mr.name}", f"seed {seed} {mr.name}", mr.run.duration_s, start,
+                   f"{seed}/{mr.run.resume_from}" if mr.run.resume_from else None)
+
+    return [job(mr) for mr in runs]

@@ -76,22 +76,9 @@ def stability_plan(seed: int, quick: bool = False, path: Path = PHASES_FILE) -> 
 def stability_jobs(out: Path, seed: int, quick: bool) -> list[Job]:
     """The runs of one seed, both arms, as :class:`.jobs.Job`: each phase after the one it
     resumes, so the two arms can go side by side (``escher stability --jobs``)."""
-    from .jobs import Job
-    from .memory_stack import execute_memory
+    from .memory_stack import memory_jobs
 
-    ck = out / f"seed{seed}" / "checkpoints"
-    jobs = []
-    for runs in stability_plan(seed, quick).values():
-        for mr in runs:
-
-            def start(port: int, mr: MemoryRun = mr) -> object:
-                resume = ck / mr.run.resume_from if mr.run.resume_from else None
-                return execute_memory(mr, out / f"seed{seed}" / mr.name, port,
-                                      f"s{seed}-{mr.name.replace('_', '-')}", ck / mr.name, resume=resume)
-
-            jobs.append(Job(f"{seed}/{mr.name}", f"seed {seed} {mr.name}", mr.run.duration_s, start,
-                            f"{seed}/{mr.run.resume_from}" if mr.run.resume_from else None))
-    return jobs
+    return [job for runs in stability_plan(seed, quick).values() for job in memory_jobs(out, seed, runs)]
 
 
 def gesture_errors(data) -> list[float]:
