@@ -27,6 +27,11 @@ class Message(BaseModel):
         allow_inf_nan=False,
         frozen=True,
         populate_by_name=True,
+        # Not built when the class is made: __pydantic_init_subclass__ builds it once,
+        # after setting its defaults (built then rebuilt cost every process ~50 ms at
+        # import). It still builds at import, not on first use: pydantic's lazy build is
+        # not safe when two threads (two subscriptions' callbacks) first use a class at once.
+        defer_build=True,
         strict=True,  # no "1.5" for a float, no 1 for a bool; tuples opt out (JSON has lists)
     )
 

@@ -48,6 +48,7 @@ reappears after a blank or the joint's image error exceeds the prototype's
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections import deque
 from dataclasses import dataclass
@@ -673,7 +674,14 @@ def _read(path: Path) -> tuple[FelParams, dict[str, Any], dict[str, np.ndarray]]
 
 
 def _finite(state: dict[str, np.ndarray]) -> bool:
-    return all(np.all(np.isfinite(np.asarray(v, float))) for v in state.values())
+    """Every value of every array finite. Checked on each learning step, so the common case
+    is cheap: a finite total means no NaN and no infinity anywhere (either would make it
+    NaN or infinite); only a total that is not finite (a bad value, or finite ones whose
+    sum overflows) gets the value-by-value look."""
+    arrays = [np.asarray(v, float) for v in state.values()]
+    if math.isfinite(sum(float(a.sum()) for a in arrays)):
+        return True
+    return all(bool(np.isfinite(a).all()) for a in arrays)
 
 
 def _copy(state: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -21,6 +21,7 @@ trajectories are bit-identical for identical command sequences.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import tempfile
@@ -35,6 +36,13 @@ from escher.services.optics.kinematics import EYE_JOINT, EYES, JOINTS, LINK_TO_C
 from escher.services.optics.urdf import urdf
 
 Mode = Literal["position", "velocity"]
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` on one float, tie for tie: a value equal to a bound is kept, so a signed
+    zero comes out as numpy's does (and ``hi`` wins if ``lo > hi``, as in numpy)."""
+    x = x if x >= lo else lo
+    return x if x <= hi else hi
 
 
 class CommandError(ValueError):
@@ -87,15 +95,24 @@ class Head:
         for i in [-1, *self._index]:
             c.changeDynamics(self.body, i, linearDamping=0.0, angularDamping=0.0)
         self._forces = [self.config.limits[j].max_torque_nm for j in JOINTS]
-        self._lower = np.array([self.config.limits[j].lower for j in JOINTS])
-        self._upper = np.array([self.config.limits[j].upper for j in JOINTS])
-        self._vmax = np.array([self.config.limits[j].max_speed for j in JOINTS])
+        # The servo runs 500 times a simulated second, so its state is plain floats (lists
+        # by joint), not numpy: numpy's per-call cost on four values was most of a tick.
+        # The arithmetic is the same IEEE double arithmetic either way.
+        self._lower = [float(self.config.limits[j].lower) for j in JOINTS]
+        self._upper = [float(self.config.limits[j].upper) for j in JOINTS]
+        self._vmax = [float(self.config.limits[j].max_speed) for j in JOINTS]
+        # PyBullet's functions bound to this client once (the client's attribute lookup
+        # wraps each call anew).
+        cid = {"physicsClientId": c._client}
+        self._get_states = functools.partial(pybullet.getJointStates, **cid)
+        self._set_motors = functools.partial(pybullet.setJointMotorControlArray, **cid)
+        self._step_simulation = functools.partial(pybullet.stepSimulation, **cid)
         self._dt = 1.0 / self.config.servo_hz
         self._ticks_per_frame = self.config.servo_hz / self.config.frame_rate_hz
         self._watchdog_ticks = int(round(self.config.watchdog_s * self.config.servo_hz))
         self._tick = 0
         self._commands: dict[str, _Command | None] = {j: None for j in JOINTS}
-        self._held = np.ones(len(JOINTS), dtype=bool)
+        self._held = [True] * len(JOINTS)
         self.reset_joints(self.config.initial_q)
 
     def _load(self) -> int:
@@ -129,8 +146,8 @@ class Head:
                 value = float(np.clip(self._finite(j, q[j]), self._lower[k], self._upper[k]))
                 self.client.resetJointState(self.body, self._index[k], value, 0.0)
         self._read()
-        self._hold_q = self._q.copy()
-        self._held[:] = True
+        self._hold_q = list(self._q)
+        self._held = [True] * len(JOINTS)
         self._commands = {j: None for j in JOINTS}
 
     # ---- time -------------------------------------------------------------------
@@ -194,48 +211,52 @@ class Head:
         return self.command(joint, "velocity", velocity)
 
     # ---- the servo -----------------------------------------------------------------
-    def _servo_velocities(self) -> np.ndarray:
+    def _servo_velocities(self) -> list[float]:
         ticks_left = self._ticks_to_next_frame()
-        vel = np.zeros(len(JOINTS))
+        span = ticks_left * self._dt
+        dt = self._dt
+        vel = []
         for k, j in enumerate(JOINTS):
             cmd = self._commands[j]
+            q = self._q[k]
             held = cmd is None or self._tick - cmd.tick > self._watchdog_ticks
             if held and not self._held[k]:
-                self._hold_q[k] = self._q[k]
+                self._hold_q[k] = q
             self._held[k] = held
             if cmd is None or held:
-                vel[k] = (self._hold_q[k] - self._q[k]) / (ticks_left * self._dt)
+                v = (self._hold_q[k] - q) / span
             elif cmd.mode == "position":
-                vel[k] = (cmd.value - self._q[k]) / (ticks_left * self._dt)
+                v = (cmd.value - q) / span
             else:
-                vel[k] = cmd.value
-        vel = np.clip(vel, -self._vmax, self._vmax)
-        # Never drive a joint past its range within one tick.
-        return np.clip(vel, (self._lower - self._q) / self._dt, (self._upper - self._q) / self._dt)
+                v = cmd.value
+            vmax = self._vmax[k]
+            v = _clip(v, -vmax, vmax)
+            # Never drive a joint past its range within one tick.
+            vel.append(_clip(v, (self._lower[k] - q) / dt, (self._upper[k] - q) / dt))
+        return vel
 
     def _read(self) -> None:
-        states = self.client.getJointStates(self.body, self._index)
-        self._q = np.array([s[0] for s in states])
-        self._qdot = np.array([s[1] for s in states])
+        states = self._get_states(self.body, self._index)
+        self._q = [s[0] for s in states]
+        self._qdot = [s[1] for s in states]
 
     def step(self) -> None:
         """Advance one servo tick (1/servo_hz s) of physics."""
         vel = self._servo_velocities()
-        self.client.setJointMotorControlArray(
-            self.body, self._index, pybullet.VELOCITY_CONTROL, targetVelocities=vel.tolist(), forces=self._forces
-        )
-        self.client.stepSimulation()
+        self._set_motors(self.body, self._index, pybullet.VELOCITY_CONTROL, targetVelocities=vel,
+                         forces=self._forces)
+        self._step_simulation()
         self._tick += 1
         self._read()
         self._end_stops()
 
     def _end_stops(self) -> None:
         """Put a joint that went past its range back on the limit (an inelastic end stop)."""
-        out = (self._q < self._lower) | (self._q > self._upper)
-        if not out.any():
+        out = [k for k, q in enumerate(self._q) if q < self._lower[k] or q > self._upper[k]]
+        if not out:
             return
-        for k in np.flatnonzero(out):
-            q = float(np.clip(self._q[k], self._lower[k], self._upper[k]))
+        for k in out:
+            q = _clip(self._q[k], self._lower[k], self._upper[k])
             outward = (self._qdot[k] < 0) if self._q[k] < self._lower[k] else (self._qdot[k] > 0)
             self.client.resetJointState(self.body, self._index[k], q, 0.0 if outward else float(self._qdot[k]))
         self._read()
