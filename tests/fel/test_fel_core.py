@@ -338,3 +338,17 @@ def test_the_reflex_under_a_hold_keeps_the_light_fixated_and_learning_gated():
     c.play(Prototype(t=0, frame=500, joint="vergence_right", class_id=3, kind="velocity", values=[0.02] * 3))
     step = c.step(JointInput(frame=500, t=500 / 30, seen=False, q=0.0))
     assert (step.kind, step.value, step.u_fb) == ("velocity", 0.02, 0.0)
+
+
+def test_the_finiteness_check_finds_one_bad_value_and_passes_huge_finite_ones():
+    from escher.services.fel.core import _finite
+
+    good = {"W1": np.ones((3, 4)), "b2": np.array(0.5), "updates": np.array(7)}
+    assert _finite(good)
+    for bad in (np.nan, np.inf, -np.inf):
+        w = np.ones((3, 4))
+        w[2, 1] = bad
+        assert not _finite({**good, "W1": w})
+    # Finite values whose sum overflows are finite: the slow look decides.
+    assert _finite({**good, "W1": np.full((3, 4), 1e308)})
+    assert not _finite({"a": np.array([1e308, 1e308]), "b": np.array([np.nan])})

@@ -161,3 +161,18 @@ def _trajectory_hash() -> str:
 
 def test_deterministic_trajectory():
     assert _trajectory_hash() == _trajectory_hash()
+
+
+def test_the_servos_float_clip_is_numpys_tie_for_tie():
+    """The servo clips in plain floats; every result, signed zeros and crossed bounds
+    included, is the one np.clip gives, so trajectories stay bit-identical."""
+    from escher.services.plant.head import _clip
+
+    rng = np.random.default_rng(3)
+    special = [0.0, -0.0, 1.0, -1.0, 2.5]
+    for _ in range(20000):
+        x, lo, hi = (float(rng.choice(special)) if rng.random() < 0.5 else float(rng.uniform(-3, 3))
+                     for _ in range(3))
+        want = float(np.clip(np.array([x, 0.5, -0.5, 0.0]), lo, hi)[0])
+        got = _clip(x, lo, hi)
+        assert got == want and math.copysign(1.0, got) == math.copysign(1.0, want), (x, lo, hi)
