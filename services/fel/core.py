@@ -679,8 +679,9 @@ def _finite(state: dict[str, np.ndarray]) -> bool:
     NaN or infinite); only a total that is not finite (a bad value, or finite ones whose
     sum overflows) gets the value-by-value look."""
     arrays = [np.asarray(v, float) for v in state.values()]
-    if math.isfinite(sum(float(a.sum()) for a in arrays)):
-        return True
+    with np.errstate(over="ignore", invalid="ignore"):  # (an overflow here is no news)
+        if math.isfinite(sum(float(a.sum()) for a in arrays)):
+            return True
     return all(bool(np.isfinite(a).all()) for a in arrays)
 
 
