@@ -13,6 +13,7 @@ import subprocess
 import uuid
 from collections.abc import Iterator
 
+import background
 import pytest
 from escher_support import Router, escher_command, free_port, wait_for_port, wait_for_token
 
@@ -25,6 +26,30 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if SYSTEM_FIXTURES.intersection(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.system)
+
+
+@pytest.hookimpl(trylast=True)  # after -m / -k / --deselect have chosen the tests
+def pytest_collection_finish(session: pytest.Session) -> None:
+    # Long lockstep jobs (tests/background.py) start now and run beside the suite.
+    background.collect(session.items, start=not session.config.option.collectonly)
+
+
+_PASSED: set[str] = set()
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if report.when == "call" and report.passed:
+        _PASSED.add(report.nodeid)
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    background.finish(_PASSED)
+
+
+@pytest.fixture
+def job(request: pytest.FixtureRequest) -> background.Job:
+    """A background test's job (tests/background.py)."""
+    return background.job_of(request.node)
 
 
 @pytest.fixture

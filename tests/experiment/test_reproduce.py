@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from background import background
 
 from escher.services.experiment.plan import plan
 from escher.services.experiment.stack import compose
@@ -76,14 +77,16 @@ def test_stack_has_one_process_per_service(tmp_path):
 
 
 @pytest.mark.system
-@pytest.mark.timeout(1800)  # about 5 min on a quiet machine; a loaded one takes three times that
-def test_reproduce_quick_end_to_end(tmp_path):
+@pytest.mark.timeout(1800)
+@background([sys.executable, "-m", "escher.cli", "reproduce", "--quick"])
+def test_reproduce_quick_end_to_end(job):
     # As the README's Quick start runs it: no --out, so into reports/<date> under the
     # current folder, a relative path (the services run in each stack file's folder).
-    done = subprocess.run([sys.executable, "-m", "escher.cli", "reproduce", "--quick"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=1750)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    (out,) = (tmp_path / "reports").glob("reproduce_*")
+    # It runs from the session's start beside the other tests (tests/background.py);
+    # about 6 min alone on a quiet machine, a loaded one takes three times that.
+    code, stdout, stderr = job.wait(timeout=1750)
+    assert code == 0, stdout[-3000:] + stderr[-3000:]
+    (out,) = (job.folder / "reports").glob("reproduce_*")
     metrics = json.loads((out / "metrics.json").read_text())
     summary = metrics["summary"]
     for section in ("fixation", "saccades", "coordination", "table", "jacobian", "oracle", "velocity"):
