@@ -37,9 +37,13 @@ class Job:
 
     def start(self) -> None:
         self.started = time.monotonic()
-        # `os.nice` then exec: the job and everything it starts inherit the niceness.
-        wrapped = [sys.executable, "-c", f"import os, sys; os.nice({NICE}); os.execv(sys.argv[1], sys.argv[1:])",
-                   *self.argv]
+        # `os.nice` then exec: the job and everything it starts inherit the niceness. It
+        # leads a session of its own, so under Linux's autogroup (where niceness counts only
+        # within a session's group) its group is niced too, as escher's launcher does for
+        # the sessions it starts (escher.launch.process.keep_niceness).
+        wrapped = [sys.executable, "-c",
+                   f"import os, sys; os.nice({NICE}); from escher.launch.process import keep_niceness; "
+                   "keep_niceness(os.getpid()); os.execv(sys.argv[1], sys.argv[1:])", *self.argv]
         with open(self.folder / "out.log", "wb") as out, open(self.folder / "err.log", "wb") as err:
             self.proc = subprocess.Popen(wrapped, cwd=self.folder, stdout=out, stderr=err, start_new_session=True)
 
@@ -76,7 +80,7 @@ JOBS: dict[str, Job] = {}
 
 def background(argv: list[str]):
     """Decorator: the test's job is ``argv``, started at the session's start; the test is
-    moved to the end and gets it as its first argument (``job``)."""
+    moved to the end and gets it from the ``background_job`` fixture."""
 
     def mark(test):
         test._background_argv = argv

@@ -47,7 +47,7 @@ def pytest_sessionfinish(session: pytest.Session) -> None:
 
 
 @pytest.fixture
-def job(request: pytest.FixtureRequest) -> background.Job:
+def background_job(request: pytest.FixtureRequest) -> background.Job:
     """A background test's job (tests/background.py)."""
     return background.job_of(request.node)
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from escher.errors import EscherError
 from escher.launch.control import control, down, launcher_alive, logs, ps, resolve_paths
+from escher.launch.process import keep_niceness
 from escher.launch.stack import Stack, load_stack
 from escher.launch.state import StatePaths
 from escher.launch.supervisor import Supervisor, UpOptions
@@ -108,6 +109,7 @@ def _detach(args: argparse.Namespace, stack: Stack, paths: StatePaths) -> int:
         child = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=log,  # noqa: S603
                                  stderr=subprocess.STDOUT, start_new_session=True,
                                  pass_fds=(write_fd,))
+    keep_niceness(child.pid)
     os.close(write_fd)
     limit = (args.wait_timeout or stack.x.health_timeout) * 2 + 30.0
     answer = b""

@@ -36,6 +36,7 @@ from typing import Any
 import yaml
 
 from escher.errors import EscherError
+from escher.launch.process import keep_niceness
 
 
 def free_port() -> int:
@@ -160,6 +161,7 @@ def launch(stack: Mapping[str, Any] | Path, folder: Path, *args: str, log: Path,
         process = subprocess.Popen(  # noqa: S603
             [*prefix, *escher_argv("up", str(path), *args)], env=environ,
             cwd=path.parent, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    keep_niceness(process.pid)
     return Launcher(process, Stack(path, environ), log)
 
 

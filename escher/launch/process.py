@@ -27,6 +27,30 @@ from escher.launch.output import LogMux
 from escher.launch.state import group_alive, signal_group, stray_groups, wait_groups_gone
 
 
+def keep_niceness(pid: int) -> None:
+    """Give child ``pid``'s scheduling group this process's niceness.
+
+    Where the kernel groups processes by session (Linux's autogroup, on by default on
+    desktops and many servers), a child that starts its own session (``setsid``, as
+    every escher child does) gets a new group at niceness 0, and a task's own niceness
+    counts only within its group: ``nice escher reproduce`` would otherwise compete at
+    full weight. Nothing to do at niceness 0 or without autogroup; a refusal (the
+    kernel allows one such change every 0.1 s to an unprivileged user) is retried
+    briefly, then left."""
+    nice = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice <= 0:
+        return
+    path = Path(f"/proc/{pid}/autogroup")
+    for _ in range(5):
+        try:
+            path.write_text(str(nice))
+            return
+        except BlockingIOError:  # EAGAIN: the kernel's rate limit
+            time.sleep(0.11)
+        except OSError:  # no autogroup, or the child is gone
+            return
+
+
 @dataclass(frozen=True)
 class Exited:
     """A child process ended; ``code`` follows the shell's rule (128 + N for signal N)."""
@@ -54,6 +78,7 @@ class Child:
             own_escher(argv), env=dict(env), cwd=cwd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, start_new_session=True, close_fds=True)
         self.pid = self._popen.pid  # == its process group id (start_new_session)
+        keep_niceness(self.pid)
         assert self._popen.stdout is not None
         self._reader = threading.Thread(target=mux.pump, args=(service, self._popen.stdout),
                                         name=f"escher-out-{service}", daemon=True)

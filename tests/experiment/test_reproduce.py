@@ -79,11 +79,12 @@ def test_stack_has_one_process_per_service(tmp_path):
 @pytest.mark.system
 @pytest.mark.timeout(1800)
 @background([sys.executable, "-m", "escher.cli", "reproduce", "--quick"])
-def test_reproduce_quick_end_to_end(job):
+def test_reproduce_quick_end_to_end(background_job):
     # As the README's Quick start runs it: no --out, so into reports/<date> under the
     # current folder, a relative path (the services run in each stack file's folder).
     # It runs from the session's start beside the other tests (tests/background.py);
     # about 6 min alone on a quiet machine, a loaded one takes three times that.
+    job = background_job
     code, stdout, stderr = job.wait(timeout=1750)
     assert code == 0, stdout[-3000:] + stderr[-3000:]
     (out,) = (job.folder / "reports").glob("reproduce_*")
