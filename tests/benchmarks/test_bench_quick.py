@@ -7,10 +7,10 @@ number or an explicit reason why it was not measured, and that the report render
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 
 import pytest
+from background import background
 from test_bench_realtime_heads import check_quick_realtime_heads
 
 pytestmark = pytest.mark.system
@@ -22,12 +22,14 @@ FIGURES = {
 }
 
 
-@pytest.mark.timeout(400)
-def test_quick_bench_reports_every_figure(tmp_path):
-    out = tmp_path / "results.json"
-    proc = subprocess.run([sys.executable, "-m", "escher.benchmarks", "--quick", "--out", str(out)],
-                          capture_output=True, text=True, timeout=380, check=False)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
+@pytest.mark.timeout(900)
+@background([sys.executable, "-m", "escher.benchmarks", "--quick", "--out", "results.json"])
+def test_quick_bench_reports_every_figure(background_job):
+    # It runs from the session's start, niced, beside the other tests (tests/background.py):
+    # its figures mean nothing then, and none is asserted; each must be there or say why not.
+    code, stdout, stderr = background_job.wait(timeout=880)
+    assert code == 0, stdout[-3000:] + stderr[-5000:]
+    out = background_job.folder / "results.json"
     doc = json.loads(out.read_text())
     assert doc["quick"] is True and not doc["errors"]
     machine = doc["machine"]
@@ -48,4 +50,4 @@ def test_quick_bench_reports_every_figure(tmp_path):
     report = out.with_suffix(".md").read_text()
     assert "| figure | ESCHeR | goal | measured | met? |" in report
     assert machine["cpu_model"] in report
-    check_quick_realtime_heads(doc, proc.stdout, out)
+    check_quick_realtime_heads(doc, stdout, out)
