@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-NICE = 10  # the job's niceness: under contention it gets about a tenth of a core's share
+NICE = 19  # the lowest: beside a task at 0 it gets about 1.5 % of a contended core
 
 
 @dataclass
