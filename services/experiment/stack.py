@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -124,6 +125,16 @@ def prepare(checkpoints: Path, resume: Path | None, names: tuple[str, ...] = ("f
                 shutil.copy2(saved, checkpoints / saved.name)
 
 
+# The plant's warning when it went on without a participant's answer (lockstep's
+# --answer-timeout, a "miss"; escher.lockstep.Barrier), as the launcher's log shows it.
+_MISS = re.compile(r"^plant\s*\|.*\bframe \d+: no (?:command|early answer) from ", re.MULTILINE)
+
+
+def answer_timeouts(log_text: str) -> int:
+    """How many times a run's plant went on without an answer (from its stack's log)."""
+    return len(_MISS.findall(log_text))
+
+
 class RunInterrupted(EscherError):
     """A run was stopped before its end (by a signal, to its launcher or to us): it is not
     done, and nothing may be scored from it."""
@@ -158,10 +169,19 @@ def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: f
     if code > 128 and code - 128 in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         raise RunInterrupted(f"run {name} was stopped by {signal.Signals(code - 128).name} "
                              "before its end; it is not counted")
+    log = run_dir / "stack.log"
+    log_text = log.read_text(errors="replace") if log.is_file() else ""
     if code != 0 or not recording.is_file():
-        tail = (run_dir / "stack.log").read_text(errors="replace").splitlines()[-15:]
+        tail = log_text.splitlines()[-15:]
         raise EscherError(f"run {name} failed (exit {code}); see {run_dir / 'stack.log'}:\n"
                           + "\n".join(tail))
+    # A lockstep run whose plant went on without an answer is not its seed's run: what
+    # came after the miss differs from a run that waited. It is not counted.
+    misses = answer_timeouts(log_text)
+    if misses:
+        raise EscherError(f"run {name}: the plant went on {misses} times without an answer it waited for "
+                          f"(no answer within the answer timeout), so it is not the lockstep run of its seed "
+                          f"and is not counted; see {run_dir / 'stack.log'} (a machine too busy for the run?)")
     return recording
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from background import background
 
+from escher.errors import EscherError
 from escher.services.experiment.plan import plan
 from escher.services.experiment.stack import compose
 
@@ -210,3 +211,38 @@ def test_a_run_starts_even_where_a_stale_launcher_state_names_a_live_pid(tmp_pat
     assert seen["state"] == [], "the stale state was removed before the stack started"
     # The state folder is the stack file's (x-escher.state_dir), found from anywhere.
     assert "ESCHER_STATE_DIR" not in seen["env"]
+
+
+def test_a_run_whose_plant_went_on_without_an_answer_is_not_counted(tmp_path, monkeypatch):
+    """In lockstep a miss (no answer within --answer-timeout) makes a run that is not its
+    seed's: it fails with the reason, as a failed run does, instead of being scored."""
+    from escher.services.experiment import stack as stack_mod
+
+    lines = {
+        "plant              | 12:00:01.123 WARNING escher.plant: frame 12: no command from ['pan'] within 5.00 s":
+            1,
+        "plant              | 12:00:02.001 WARNING escher.plant: frame 40: no early answer from ['memory'] "
+        "within 5.00 s": 1,
+        "fel-pan            | 12:00:03.000 INFO    escher.fel-pan: frame 12: no command from a test line": 0,
+        "plant              | pybullet build time: Jan 29 2025 23:17:20": 0,
+    }
+    for line, count in lines.items():
+        assert stack_mod.answer_timeouts(line + "\n") == count, line
+    run_dir = tmp_path / "run"
+
+    def fake_run(stack, folder, *, log, **kw):
+        (run_dir / "run.mcap").write_bytes(b"x")
+        log.write_text("router is healthy\n" + "\n".join(lines) + "\n")
+        return 0
+
+    monkeypatch.setattr(stack_mod.harness, "run", fake_run)
+    with pytest.raises(EscherError, match="went on 2 times without an answer"):
+        stack_mod.launch("r", {"name": "escher-h", "services": {}}, "{}", run_dir)
+
+    def clean_run(stack, folder, *, log, **kw):
+        (run_dir / "run.mcap").write_bytes(b"x")
+        log.write_text("router is healthy\nplant              | argv[0]=\n")
+        return 0
+
+    monkeypatch.setattr(stack_mod.harness, "run", clean_run)
+    assert stack_mod.launch("r", {"name": "escher-h", "services": {}}, "{}", run_dir).name == "run.mcap"
