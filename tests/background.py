@@ -17,7 +17,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,10 +32,8 @@ class Job:
     argv: list[str]
     folder: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="escher-bg-")))
     proc: subprocess.Popen | None = None
-    started: float = 0.0
 
     def start(self) -> None:
-        self.started = time.monotonic()
         # `os.nice` then exec: the job and everything it starts inherit the niceness. It
         # leads a session of its own, so under Linux's autogroup (where niceness counts only
         # within a session's group) its group is niced too, as escher's launcher does for
@@ -48,11 +45,12 @@ class Job:
             self.proc = subprocess.Popen(wrapped, cwd=self.folder, stdout=out, stderr=err, start_new_session=True)
 
     def wait(self, timeout: float) -> tuple[int, str, str]:
-        """(return code, stdout, stderr); ``timeout`` counts from the job's start."""
+        """(return code, stdout, stderr). ``timeout`` counts from this call, the end of the
+        rest of the suite: the job may have had almost no CPU until then, and from now on
+        it runs alone, as it would have in a test of its own."""
         assert self.proc is not None, "the job was not started"
-        left = max(1.0, timeout - (time.monotonic() - self.started))
         try:
-            code = self.proc.wait(left)
+            code = self.proc.wait(timeout)
         except subprocess.TimeoutExpired:
             self.stop()
             raise
