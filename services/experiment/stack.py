@@ -173,7 +173,7 @@ def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: f
     log_text = log.read_text(errors="replace") if log.is_file() else ""
     if code != 0 or not recording.is_file():
         tail = log_text.splitlines()[-15:]
-        raise EscherError(f"run {name} failed (exit {code}); see {run_dir / 'stack.log'}:\n"
+        raise EscherError(f"run {name} failed (exit {code}); see {log}:\n"
                           + "\n".join(tail))
     # A lockstep run whose plant went on without an answer is not its seed's run: what
     # came after the miss differs from a run that waited. It is not counted.
@@ -181,7 +181,7 @@ def launch(name: str, stack: dict, scenario_json: str, run_dir: Path, timeout: f
     if misses:
         raise EscherError(f"run {name}: the plant went on {misses} times without an answer it waited for "
                           f"(no answer within the answer timeout), so it is not the lockstep run of its seed "
-                          f"and is not counted; see {run_dir / 'stack.log'} (a machine too busy for the run?)")
+                          f"and is not counted; see {log} (a machine too busy for the run?)")
     return recording
 
 
